@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
 
 from amb3r.training import BackendModule, FrontendModule, ScaleHeadModule
 from amb3r.training.optim import build_optimizer
-from training.tiny import make_amb3r, make_vggt
+from training.tiny import load_batch, make_amb3r, make_vggt
 
 
 def _optimizer(module, lr: float, steps: int = 1000):
@@ -111,18 +113,58 @@ def test_frontend_overfits_one_batch(batch) -> None:
     assert last < first / 10, f"supervision error {first:.4f} -> {last:.4f}"
 
 
-def test_backend_fits_one_batch(batch) -> None:
-    """The back-end only acts through injections into a frozen random front-end, whose tiny DPT heads are
-    almost insensitive to their tokens (random injections move depth by ~0.3 %): the camera term, which the
-    injected tokens do reach, must fall >= 3x and the whole supervision error >= 1.3x in 100 steps. (A 10x
-    fall, as for the other modules, is out of reach at this size; see the report.)"""
-    module = BackendModule(make_amb3r(), optimizer={"lr": 1e-2, "weight_decay": 0.0}, frontend_precision=None,
-                           log_frontend_loss=False)  # fmt: skip
-    h = _steps(module, batch, 100, lr=1e-2)
+FIT_HW = (42, 56)  # 3 x 4 patches: the back-end injects per patch, 2 x 2 patches leave it little room
+
+
+@pytest.fixture(scope="module")
+def fitted_frontend(shards):
+    """A tiny AMB3R whose front-end was first trained (150 steps) on a held-out batch, as a back-end is
+    always trained behind a trained front-end: a random front-end's DPT heads hardly react to their
+    tokens (random injections move their depth by ~0.3 %), so nothing behind them could be learnt."""
+    model = make_amb3r()
+    other = load_batch(shards["val"], hw=FIT_HW)
+    _steps(FrontendModule(model.vggt, optimizer={"lr": 2e-3, "weight_decay": 0.0}), other, 150, lr=2e-3)
+    return model
+
+
+def _backend_module(model, lr: float) -> BackendModule:
+    return BackendModule(copy.deepcopy(model), optimizer={"lr": lr, "weight_decay": 0.0},
+                         frontend_precision=None, log_frontend_loss=False)  # fmt: skip
+
+
+def test_backend_overfits_a_target_it_can_reach(fitted_frontend, shards) -> None:
+    """Ground truth made by the same frozen front-end with a random (non-zero) injection, which the
+    zero-initialised back-end can represent: its supervision error must fall >= 10x in 200 steps (14.7x
+    measured; the camera term keeps a floor: only the teacher's last camera-head iteration is the target)."""
+    batch = load_batch(shards["train"])
+    teacher = copy.deepcopy(fitted_frontend).eval()
+    gen = torch.Generator().manual_seed(5)
+    for block in [teacher.backend.zero_conv, *teacher.backend.zero_conv_layers]:
+        block.conv2.weight.data = 0.3 * torch.randn(block.conv2.weight.shape, generator=gen)
+    with torch.no_grad():
+        front, target = teacher(batch["images"])  # front-end, then the injected decode
+    moved = float((target["depth"] - front["depth"]).abs().mean() / front["depth"].abs().mean())
+    assert moved > 0.03, f"the teacher's injection moves depth by only {moved:.3%}"
+    batch = {
+        **batch, "depth": target["depth"][..., 0], "world_points": target["world_points"],
+        "extrinsics": target["extrinsic"], "intrinsics": target["intrinsic"], "pose": target["pose"],
+        "valid_mask": torch.ones_like(batch["valid_mask"]),
+    }  # fmt: skip
+    h = _steps(_backend_module(fitted_frontend, 2e-3), batch, 200, lr=2e-3)
     first, last = _supervision_error(h[0]), min(_supervision_error(x) for x in h[-10:])
-    assert last < first / 1.3, f"supervision error {first:.4f} -> {last:.4f}"
-    cam_first, cam_last = h[0]["camera"], min(x["camera"] for x in h[-10:])
-    assert cam_last < cam_first / 3, f"camera {cam_first:.4f} -> {cam_last:.4f}"
+    assert last < first / 10, f"supervision error {first:.4f} -> {last:.4f}"
+
+
+def test_backend_reduces_a_trained_frontends_error(fitted_frontend, shards) -> None:
+    """On real ground truth the back-end corrects the frozen front-end only as far as its frozen heads
+    let it (the camera head's earlier iterations and the heads' fine detail stay out of reach): the
+    supervision error must fall >= 2.5x in 200 steps (3.3x measured), the depth term >= 3x."""
+    batch = load_batch(shards["train"], hw=FIT_HW)
+    h = _steps(_backend_module(fitted_frontend, 1e-2), batch, 200, lr=1e-2)
+    first, last = _supervision_error(h[0]), min(_supervision_error(x) for x in h[-10:])
+    assert last < first / 2.5, f"supervision error {first:.4f} -> {last:.4f}"
+    depth_first, depth_last = h[0]["depth_reg"], min(x["depth_reg"] for x in h[-10:])
+    assert depth_last < depth_first / 3, f"depth {depth_first:.4f} -> {depth_last:.4f}"
 
 
 def test_scale_head_overfits_one_batch(batch) -> None:

@@ -64,11 +64,14 @@ def write_shards(out: Path, scenes: int, seed: int, frames: int = 12) -> Path:
     return out
 
 
-def load_batch(path: Path, batch_size: int = 2, views: int = 3, seed: int = 0) -> dict:
+def load_batch(
+    path: Path, batch_size: int = 2, views: int = 3, seed: int = 0, hw: tuple[int, int] = HW
+) -> dict:
+    """One batch of ``batch_size`` samples x ``views`` frames at ``hw`` = (H, W)."""
     from amb3r.data import ShardTrainingSet
 
     ds = ShardTrainingSet(
         [{"name": "synthetic", "path": str(path)}], samples_per_epoch=batch_size, batch_size=batch_size,
-        views=(views, views), resolutions=[(HW[1], HW[0])], shuffle_buffer=1, seed=seed,
+        views=(views, views), resolutions=[(hw[1], hw[0])], shuffle_buffer=1, seed=seed,
     )  # fmt: skip
     return next(iter(ds))
