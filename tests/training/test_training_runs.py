@@ -134,6 +134,34 @@ def test_multirun_of_two_seeds_completes(shards, tmp_path) -> None:
     assert summaries[0]["metrics"]["train/loss"] != summaries[1]["metrics"]["train/loss"]
 
 
+def test_multirun_through_the_submitit_launcher(shards, tmp_path) -> None:
+    """The sweep goes through hydra-submitit-launcher (its local executor: the SLURM one shares its code
+    and needs a cluster); each job is a separate process that writes its own run."""
+    cmd = [sys.executable, "-m", "amb3r.cli.train", "-m", *_tiny_overrides(shards, tmp_path), "task=frontend",
+           "seed=3,4", "data.val_samples=0", "data.val=null", f"hydra.sweep.dir={tmp_path / 'sweep'}",
+           "export=false", "callbacks=none", "hydra/launcher=submitit_local",
+           "hydra.launcher.timeout_min=5"]  # fmt: skip
+    run = subprocess.run(cmd, cwd=REPO, env=_env(), capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert "Submitit 'local' sweep" in run.stdout + run.stderr
+    summaries = [json.loads((tmp_path / "sweep" / str(i) / "summary.json").read_text()) for i in (0, 1)]
+    assert [s["seed"] for s in summaries] == [3, 4] and all(s["global_step"] == 2 for s in summaries)
+    assert any((tmp_path / "sweep" / ".submitit").rglob("*_result.pkl"))
+
+
+def test_slurm_launcher_is_sized_from_the_trainer() -> None:
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(str(CONF), version_base="1.3"):
+        cfg = compose("train", overrides=["hydra/launcher=slurm", "trainer=ddp_multinode"],
+                      return_hydra_config=True)  # fmt: skip
+    launcher = OmegaConf.to_container(cfg.hydra.launcher, resolve=True)
+    assert launcher["_target_"].endswith("submitit_launcher.SlurmLauncher")
+    assert (launcher["nodes"], launcher["tasks_per_node"], launcher["gpus_per_node"]) == (2, 8, 8)
+    from hydra.utils import get_class
+
+    get_class(launcher["_target_"])  # the plugin is installed, not only its config
+
+
 EXPERIMENTS = sorted(p.stem for p in (CONF / "experiment").glob("*.yaml"))
 
 
