@@ -5,6 +5,8 @@
     python benchmarks/train.py --device cuda --full              # VGGT-1B + PTv3 back-end step at 518 px,
                                                                  # 8 and 16 frames, bf16, with / without
                                                                  # activation checkpointing
+    python benchmarks/train.py --full --full-frames 2 --px 140 --steps 1 --warmup 0   # the same full-size
+                                                                 # step on the CPU (fp32), a dry run
 
 A step is what ``training_step`` does (forward, loss, backward) plus the AdamW step, on one fixed batch
 of the synthetic generator's shape (images in [0, 1], normalised GT). The full model is randomly
@@ -118,40 +120,49 @@ def tiny_cpu(args) -> dict:
     return results
 
 
-def full_gpu(args) -> dict:
+def full_size(args) -> dict:
     from hydra import compose, initialize_config_dir
     from hydra.utils import instantiate
 
     from amb3r.training import BackendModule
 
-    results = {}
-    for frames in (8, 16):
+    device = args.device
+    w = args.px - args.px % 14
+    h = int(round(w * 392 / 518 / 14)) * 14
+    results = {
+        "config": f"experiment=paper_backend model, B=1, {w}x{h}, "
+        f"{'bf16 front-end' if device == 'cuda' else 'fp32 (CPU)'}"
+    }
+    for frames in args.full_frames:
         for ckpt in (True, False):
             with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
                 cfg = compose(config_name="train", overrides=["experiment=paper_backend",
                               "task.frontend_checkpoint=null",
                               f"model.frontend.activation_checkpointing={str(ckpt).lower()}"])  # fmt: skip
             torch.manual_seed(0)
-            with torch.device("cuda"):
+            with torch.device(device):
                 model = instantiate(cfg.model, _convert_="all")
-            module = BackendModule(model, frontend_precision="bf16").cuda()
-            module.setup("fit")  # casts the frozen aggregator to bf16 on the GPU
-            batch = fake_batch(1, frames, 392, 518, "cuda")
+            module = BackendModule(model, frontend_precision="bf16").to(device)
+            module.setup("fit")  # casts the frozen aggregator to bf16 on a GPU (ignored on the CPU)
+            batch = fake_batch(1, frames, h, w, device)
             key = f"S{frames}_ckpt{int(ckpt)}"
             try:
-                results[key] = time_steps(module, batch, args.steps, args.warmup, "cuda")
+                results[key] = time_steps(module, batch, args.steps, args.warmup, device)
             except torch.cuda.OutOfMemoryError as exc:
                 results[key] = {"error": f"out of memory: {exc}"[:300]}
             print(key, json.dumps(results[key]), flush=True)
             del module, model
-            torch.cuda.empty_cache()
+            if device == "cuda":
+                torch.cuda.empty_cache()
     return results
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
-    p.add_argument("--full", action="store_true", help="VGGT-1B + PTv3 back-end (GPU)")
+    p.add_argument("--full", action="store_true", help="VGGT-1B + PTv3 back-end (bf16 on a GPU)")
+    p.add_argument("--full-frames", type=int, nargs="+", default=[8, 16], help="frame counts with --full")
+    p.add_argument("--px", type=int, default=518, help="image width with --full (height keeps 518:392)")
     p.add_argument("--batch", type=int, default=2)
     p.add_argument("--frames", type=int, default=4)
     p.add_argument("--steps", type=int, default=10)
@@ -165,7 +176,7 @@ def main() -> None:
             "device": args.device}  # fmt: skip
     if args.device == "cuda":
         info["gpu"] = torch.cuda.get_device_name()
-    res = full_gpu(args) if args.full else tiny_cpu(args)
+    res = full_size(args) if args.full else tiny_cpu(args)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"info": info, "results": res}, indent=2) + "\n")
