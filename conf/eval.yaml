@@ -27,6 +27,8 @@ max_samples: null    # evaluate only the first N samples of each dataset
 datasets: null       # only these datasets of the recipe(s), e.g. datasets=[sintel,bonn]
 overrides: {}        # merged into every dataset's settings, e.g. +overrides.runs=1 (VO: 5 runs by default)
 device: cpu
+precision: auto      # bf16 | fp32 | auto (= bf16 on CUDA as the reference, fp32 on CPU): torch.autocast
+                     # of the model call; VO / SfM get it as their autocast switch (CUDA only)
 seed: 0              # seeds python / numpy / torch before a benchmark run
 
 hydra:

@@ -201,6 +201,7 @@ def test_cli_benchmark_with_the_project_oracle(data_root, tmp_path):
         "-m",
         "amb3r.cli.eval",
         "task=benchmark",
+        "precision=bf16",  # CPU bf16 autocast: the oracle is unaffected
         "benchmark=[videodepth,mvrecon]",
         f"data_root={data_root}",
         f"resolution=[{W},{H}]",
@@ -212,6 +213,7 @@ def test_cli_benchmark_with_the_project_oracle(data_root, tmp_path):
     lines = proc.stdout.splitlines()
     assert len(lines) == 1
     out = json.loads(lines[0])
+    assert out["precision"] == "bf16"
     assert out["benchmarks"]["videodepth"]["sintel"]["average"]["delta_1.03"] == pytest.approx(100.0)
     assert out["benchmarks"]["mvrecon"]["7scenes"]["average"]["acc"] == pytest.approx(0.0, abs=1e-3)
     assert (run_dir / "videodepth" / "bonn.md").is_file() and (run_dir / "summary.json").is_file()
@@ -343,3 +345,48 @@ def test_mvdepth_protocol_calls_pairs_then_growing_sets(tmp_path, GTModel):
     # 3 (key, source) pairs to rank the sources, then the best 1, 2 and 3 sources
     assert sizes == [2, 2, 2, 2, 3, 4]
     assert row["num_source_views"] in (1, 2, 3) and row["absrel"] > 0
+
+
+def test_all_skips_incomplete_data_but_a_named_benchmark_fails(data_root, GTModel):
+    """rmvd/eth3d holds only the 3-D-recon tuple list (no images, no SfM images): ``benchmark=all`` lists
+    every task on it as skipped with the reason and runs the rest; a named benchmark fails naming the file."""
+    eth = data_root / "rmvd" / "eth3d"
+    eth.mkdir(parents=True)
+    names = ["dslr_images/DSC_0.JPG", "dslr_images/DSC_1.JPG"]
+    (eth / "eth3d_rmvd.json").write_text(json.dumps(_tuples(_poses(2, seed=1), names, "office", K_TUPLE)))
+    seq = data_root / "rmvd" / "7scenes" / "chess" / "seq-01"  # a VO sequence without depth.proj.png
+    seq.mkdir()
+    for i in range(3):
+        cv2.imwrite(str(seq / f"frame-{i:06d}.color.png"), _image(np.random.default_rng(i)))
+        np.savetxt(seq / f"frame-{i:06d}.pose.txt", np.eye(4))
+    oracle = {"_target_": "amb3r.models.oracle.OracleModel", "name": "oracle"}
+    summary = run_benchmarks({"benchmark": "all", "data_root": str(data_root), "resolution": [W, H],
+                              "model": oracle}, model=GTModel())
+    skipped = {s.split(": ", 1)[0]: s.split(": ", 1)[1] for s in summary["skipped"]}
+    for key in ("mvrecon/eth3d", "mvdepth/eth3d", "mvdepth_metric/eth3d"):
+        assert skipped[key].startswith("incomplete: ETH3D image not found: ")
+        assert "office/images/dslr_images/DSC_0.JPG" in skipped[key]
+    assert skipped["sfm/eth3d"].startswith("incomplete: no ETH3D scene with images/dslr_images_undistorted")
+    assert skipped["vo/7scenes"].startswith("incomplete: model=oracle needs the registered 7-Scenes depth")
+    assert "seq-01/frame-000000.depth.proj.png" in skipped["vo/7scenes"]
+    assert skipped["mvdepth/kitti"].endswith("not found")  # absent root: no hint
+    assert "mvrecon/7scenes" not in skipped and "eth3d" not in summary["benchmarks"]["mvrecon"]
+    assert summary["benchmarks"]["mvrecon"]["7scenes"]["average"]["acc"] == pytest.approx(0.0, abs=1e-3)
+    assert summary["benchmarks"]["videodepth"]["sintel"]["num_samples"] == 2
+    with pytest.raises(DataError, match="frame-000000.depth.proj.png"):
+        run_benchmarks({"benchmark": "vo", "data_root": str(data_root), "datasets": ["7scenes"],
+                        "model": oracle})
+    with pytest.raises(DataError, match="dslr_images_undistorted"):
+        run_benchmarks({"benchmark": "sfm", "data_root": str(data_root),
+                        "model": {"_target_": "amb3r.models.oracle.OracleModel"}}, model=GTModel())
+    with pytest.raises(DataError, match="ETH3D image not found: .*DSC_0.JPG"):
+        run_benchmarks({"benchmark": "mvrecon", "data_root": str(data_root), "resolution": [W, H]},
+                       model=GTModel())
+
+
+def test_missing_requirement_hint_is_listed(tmp_path, GTModel):
+    (tmp_path / "rmvd" / "scannet").mkdir(parents=True)
+    out = run_benchmarks({"benchmark": "mvdepth", "data_root": str(tmp_path), "datasets": ["scannet"]},
+                         model=GTModel())
+    (reason,) = out["skipped"]
+    assert "scannet.robustmvd.mvd.json not found" in reason and "convert_rmvd" in reason

@@ -3,7 +3,8 @@
 # the keyframes (separate alignment), evo's association; `runs` runs per sequence (the reference: 5),
 # per-sequence means, then the mean over sequences. Metres in code, cm in the table.
 # The pipeline builds its own model from model=NAME (e.g. model=oracle needs calibration.txt and
-# depth/ in each folder). Settings of the VO recipe itself: `vo: {...}` here or +overrides.vo.KEY=...
+# depth/ in each folder; 7-Scenes gets them from the staged copy). Settings of the VO recipe itself:
+# `vo: {...}` here or +overrides.vo.KEY=...
 task: vo
 runs: 5
 datasets:
@@ -15,3 +16,9 @@ datasets:
     reader: sequences
     root: slam/eth_slam
     stride: 2
+  7scenes:               # seq-01 of chess, fire, heads, office, pumpkin, redkitchen, stairs; GT = sfm_poses/
+    reader: sevenscenes_vo   # (COLMAP pseudo-GT) when present, else pose.txt; staged as a TUM folder
+    root: rmvd/7scenes
+    stride: 2            # issue 9 (the reference's eval_slam table: 1 = all frames; +overrides.stride=1)
+    reader_args:
+      sequences: [seq-01]

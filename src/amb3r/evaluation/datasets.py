@@ -24,6 +24,11 @@ naming it. Layouts (``<root>`` is ``data_root/<the recipe's root>``):
   :class:`RmvdTupleReader`
 - ``sequences`` (VO) ``<root>/<sequence>/rgb.txt`` + ``groundtruth.txt`` (TUM layout), read by the VO
   pipeline itself
+- ``sevenscenes_vo`` (VO) ``<root>/<scene>/seq-XX/frame-XXXXXX.color.png`` + ``.pose.txt`` (or
+  ``sfm_poses/frame-XXXXXX.txt``), staged as a TUM-layout folder for the pipeline, see
+  :class:`SevenScenesVoReader`
+- ``rmvd_samples`` (multi-view depth) KITTI / ScanNet / Tanks and Temples (and ETH3D / DTU) samples of RMVD's
+  sample lists converted to JSON, see :class:`RmvdSampleReader`
 - ``eth3d_sfm`` (SfM) ``<root>/<scene>/images/dslr_images_undistorted/<NAME>.JPG`` with GT from the COLMAP
   model ``<root>/<scene>/dslr_calibration_undistorted/{cameras,images}.{txt,bin}``; optional depth (only
   the oracle reads it) ``<root>/<scene>/ground_truth_depth/dslr_images/<NAME>.JPG`` (raw float32, H x W)
@@ -59,7 +64,9 @@ __all__ = [
     "SevenScenesReader",
     "MarigoldReader",
     "SequenceFolderReader",
+    "SevenScenesVoReader",
     "RmvdTupleReader",
+    "RmvdSampleReader",
     "read_pfm",
     "Eth3dSfmReader",
     "TntSfmReader",
@@ -460,14 +467,14 @@ class RmvdTupleReader(_Reader):
         for image_name in entry["image_names"]:
             if self.kind == "eth3d":
                 base = str(image_name).split("/")[-1]
-                images.append(read_image(scene / "images" / "dslr_images" / base))
+                images.append(read_image(_need_file(scene / "images" / "dslr_images" / base, "ETH3D image")))
                 raw_path = _need_file(scene / "ground_truth_depth" / "dslr_images" / base, "ETH3D GT depth")
                 raw = np.fromfile(raw_path, dtype=np.float32)
                 if raw.size != self.depth_shape[0] * self.depth_shape[1]:
                     raise DataError(f"{raw_path}: expected {self.depth_shape} float32 values, got {raw.size}")
                 d = raw.reshape(self.depth_shape)
             else:
-                images.append(read_image(scene / image_name))
+                images.append(read_image(_need_file(scene / image_name, "DTU image")))
                 d = (
                     read_pfm(scene / str(image_name).replace("images", "gt_depths").replace(".png", ".pfm"))
                     / 1000.0
@@ -476,6 +483,105 @@ class RmvdTupleReader(_Reader):
         poses = np.linalg.inv(np.asarray(entry["poses"], dtype=np.float64))  # w2c -> c2w
         ks = np.asarray(entry["intrinsics"], dtype=np.float64)
         return Sample(name, images, depth, poses, ks)
+
+
+class RmvdSampleReader(_Reader):
+    """RMVDB multi-view depth samples (§4, §10.11) from a JSON sample list made by
+    :mod:`amb3r.evaluation.convert_rmvd` out of RMVD's ``<dataset>.robustmvd.mvd.pickle``.
+
+    Args:
+        root: the dataset root (``data/rmvd/<kitti|scannet|tnt|eth3d|dtu>``, RMVD's ``paths.toml`` root).
+        kind: ``kitti``, ``scannet``, ``tanks_and_temples``, ``eth3d`` or ``dtu`` (decides the decoding).
+        samples: the JSON sample list below ``root`` (e.g. ``kitti.robustmvd.mvd.json``).
+        depth_shape: ETH3D's raw float32 depth size ``(H, W)``.
+
+    Each sample's files are relative to ``<root>/<base>``: its ``images`` (all views) and the key view's
+    GT ``depth``. Decoding as RMVD: KITTI 16-bit PNG / 256 (0 invalid); ScanNet 16-bit PNG / 1000 and the
+    colour images resized (Lanczos) to the sample's ``image_size`` (640x480); Tanks and Temples ``.npz``
+    key ``arr_0``; ETH3D raw float32 ``depth_shape``; DTU PFM / 1000; nan/inf -> 0. ``poses`` (world-to-
+    camera) are inverted to camera-to-world. Only the key view has GT depth: the other views' maps are
+    zeros ("no measurement"). ``extra["keyview_idx"]`` is the sample's key view (KITTI 10, ScanNet 3,
+    else 0).
+    """
+
+    what = "RMVDB samples"
+    KINDS = ("kitti", "scannet", "tanks_and_temples", "eth3d", "dtu")
+
+    def __init__(self, root: str | Path, kind: str, samples: str,
+                 depth_shape: tuple[int, int] = (4032, 6048)) -> None:
+        super().__init__(root)
+        if kind not in self.KINDS:
+            raise DataError(f"unknown RMVDB dataset kind {kind!r}; expected one of {list(self.KINDS)}")
+        self.kind, self.depth_shape = kind, (int(depth_shape[0]), int(depth_shape[1]))
+        path = _need_file(self.root / samples, "RMVDB sample list (make it with `python -m "
+                          "amb3r.evaluation.convert_rmvd src=<RMVD pickle> out=...`)")
+        import json
+
+        try:
+            doc = json.loads(path.read_text())
+        except ValueError as exc:
+            raise DataError(f"{path}: not a JSON file ({exc})") from exc
+        if not isinstance(doc, dict) or doc.get("format") != "amb3r-rmvd-samples":
+            raise DataError(f"{path}: not an amb3r RMVDB sample list (no format 'amb3r-rmvd-samples'); "
+                            "convert RMVD's pickle with amb3r.evaluation.convert_rmvd")
+        self.samples = list(doc["samples"])
+        self._names = []
+        for i, s in enumerate(self.samples):
+            name = str(s.get("name", f"{i:04d}"))
+            self._names.append(name if name not in self._names else f"{name}#{i}")
+
+    def names(self) -> list[str]:
+        return list(self._names)
+
+    def _image(self, path: Path, size: list[int] | None) -> np.ndarray:
+        img = read_image(_need_file(path, f"RMVDB {self.kind} image"))
+        if size is not None and img.shape[:2] != (int(size[0]), int(size[1])):
+            from PIL import Image  # RMVD resizes ScanNet with PIL's Lanczos
+
+            img = np.asarray(Image.fromarray(img).resize((int(size[1]), int(size[0])), Image.LANCZOS))
+        return img
+
+    def _depth(self, path: Path) -> np.ndarray:
+        _need_file(path, f"RMVDB {self.kind} GT depth")
+        if self.kind == "kitti":
+            d = _read_png16(path, 256.0)
+        elif self.kind == "scannet":
+            d = _read_png16(path, 1000.0)
+        elif self.kind == "tanks_and_temples":
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    d = np.asarray(z["arr_0"], dtype=np.float32).squeeze()
+            except (KeyError, ValueError, OSError) as exc:
+                raise DataError(f"{path}: not an .npz with the key 'arr_0' ({exc})") from exc
+        elif self.kind == "eth3d":
+            raw = np.fromfile(path, dtype=np.float32)
+            if raw.size != self.depth_shape[0] * self.depth_shape[1]:
+                raise DataError(f"{path}: expected {self.depth_shape} float32 values, got {raw.size}")
+            d = raw.reshape(self.depth_shape)
+        else:
+            d = read_pfm(path) / 1000.0
+        return np.where(np.isfinite(d) & (d > 0), d, 0.0).astype(np.float32)
+
+    def load(self, name: str) -> Sample:
+        entry = self.samples[self._names.index(name)]
+        base = self.root / str(entry.get("base", ""))
+        key = int(entry.get("keyview_idx", 0))
+        size = entry.get("image_size") if self.kind == "scannet" else None
+        images = [self._image(base / str(p), size) for p in entry["images"]]
+        if not 0 <= key < len(images):
+            raise DataError(f"{name}: keyview_idx {key} outside its {len(images)} views")
+        gt = self._depth(base / str(entry["depth"]))
+        depth = [np.zeros(im.shape[:2], np.float32) for im in images]
+        depth[key] = gt
+        poses = np.linalg.inv(np.asarray(entry["poses"], dtype=np.float64))  # w2c -> c2w
+        ks = np.asarray(entry["intrinsics"], dtype=np.float64)
+        if poses.shape != (len(images), 4, 4) or ks.shape != (len(images), 3, 3):
+            raise DataError(f"{name}: expected {len(images)} poses (4x4) and intrinsics (3x3), got "
+                            f"{poses.shape} and {ks.shape}")
+        extra = {"keyview_idx": key}
+        if "depth_range" in entry:
+            extra["depth_range"] = entry["depth_range"]
+        return Sample(name, images, depth, poses, ks, extra=extra)
 
 
 class SequenceFolderReader(_Reader):
@@ -500,6 +606,59 @@ class SequenceFolderReader(_Reader):
         if gt is None:
             raise DataError(f"ground truth not found: {seq / 'groundtruth.txt'} (or pose.txt)")
         return Sample(name, [], extra={"path": str(seq), "gt": str(gt)})
+
+
+class SevenScenesVoReader(_Reader):
+    """7-Scenes sequences for VO (§7, §10.1): ``<scene>/<sequence>/frame-XXXXXX.color.png`` in frame order,
+    the GT from ``<sequence>/sfm_poses/frame-XXXXXX.txt`` (COLMAP pseudo-GT) when that folder exists, else
+    ``frame-XXXXXX.pose.txt`` (4x4 camera-to-world).
+
+    Args:
+        root: ``data/rmvd/7scenes``.
+        sequences: the sequence folders evaluated in every scene (the reference: ``seq-01``).
+        scenes: the scenes (default: every sub-folder holding one of ``sequences``).
+
+    A :class:`Sample` carries no pixels (the VO pipeline reads the frames from a TUM-layout folder staged
+    by :func:`amb3r.evaluation.tasks.stage_sevenscenes_vo`): ``poses (T, 4, 4)`` camera-to-world,
+    ``extra["layout"] = "sevenscenes"``, ``extra["frames"]`` the colour images, ``extra["depth"]`` the
+    registered ``frame-XXXXXX.depth.proj.png`` files (read only for the oracle), ``extra["path"]`` the
+    sequence folder.
+    """
+
+    what = "7-Scenes (VO)"
+
+    def __init__(self, root: str | Path, sequences: list[str] | None = None,
+                 scenes: list[str] | None = None) -> None:
+        super().__init__(root)
+        self.sequences = [str(q) for q in (sequences or ["seq-01"])]
+        self.scenes = scenes
+
+    def names(self) -> list[str]:
+        scenes = self.scenes or sorted(
+            (p.name for p in self.root.iterdir() if any((p / q).is_dir() for q in self.sequences)),
+            key=natural_key)
+        if not scenes:
+            raise DataError(f"no 7-Scenes scene with a {' or '.join(self.sequences)} folder under "
+                            f"{self.root} (see docs/evaluation.md for the expected layout)")
+        return [f"{sc}/{q}" for sc in scenes for q in self.sequences if (self.root / sc / q).is_dir()]
+
+    def load(self, name: str) -> Sample:
+        seq = _need_dir(self.root / name, "7-Scenes sequence")
+        colors = _sorted_files(seq, "frame-*.color.png")
+        if len(colors) < 2:
+            raise DataError(f"fewer than 2 frame-*.color.png in {seq}")
+        sfm = seq / "sfm_poses"
+        stems = [c.name[: -len(".color.png")] for c in colors]
+        poses = np.stack([
+            np.loadtxt(_need_file(sfm / f"{st}.txt" if sfm.is_dir() else seq / f"{st}.pose.txt",
+                                  "7-Scenes pose"), dtype=np.float64).reshape(4, 4)
+            for st in stems])
+        if not np.isfinite(poses).all():
+            bad = stems[int(np.flatnonzero(~np.isfinite(poses).reshape(len(stems), -1).all(1))[0])]
+            raise DataError(f"{seq}: the pose of {bad} is not finite")
+        return Sample(name, [], None, poses, None,
+                      extra={"layout": "sevenscenes", "path": str(seq), "frames": [str(c) for c in colors],
+                             "depth": [str(seq / f"{st}.depth.proj.png") for st in stems]})
 
 
 def _colmap_file(folder: Path, stem: str) -> Path:
@@ -615,7 +774,9 @@ READERS = {
     "sevenscenes": SevenScenesReader,
     "marigold": MarigoldReader,
     "sequences": SequenceFolderReader,
+    "sevenscenes_vo": SevenScenesVoReader,
     "rmvd_tuples": RmvdTupleReader,
+    "rmvd_samples": RmvdSampleReader,
     "eth3d_sfm": Eth3dSfmReader,
     "tnt_sfm": TntSfmReader,
 }

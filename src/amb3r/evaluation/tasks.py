@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -34,9 +35,13 @@ from amb3r.evaluation.preprocess import (
     to_model_images,
 )
 
+if TYPE_CHECKING:
+    import torch
+
 __all__ = [
     "TASKS",
     "predict",
+    "model_device",
     "depth_from_prediction",
     "run_monodepth",
     "run_videodepth",
@@ -45,7 +50,23 @@ __all__ = [
     "run_sfm_scene",
     "sfm_scene_metrics",
     "stage_oracle_input",
+    "stage_sevenscenes_vo",
 ]
+
+
+def model_device(model: object) -> torch.device | None:
+    """The device of the model's first parameter, looking through wrappers that keep the network in
+    ``.model`` (``UnitRangeModel``, ``AutocastModel``); ``None`` for a parameter-free model."""
+    for _ in range(4):
+        params = getattr(model, "parameters", None)
+        first = next(iter(params()), None) if callable(params) else None
+        if first is not None:
+            return first.device
+        inner = model.__dict__.get("model") if hasattr(model, "__dict__") else None
+        if inner is None:
+            return None
+        model = inner
+    return None
 
 
 def predict(
@@ -59,10 +80,9 @@ def predict(
     import torch
 
     x = to_model_images(images)
-    params = getattr(model, "parameters", None)
-    first = next(iter(params()), None) if callable(params) else None
-    if first is not None:  # inputs go where the model's weights are
-        x = x.to(first.device)
+    device = model_device(model)
+    if device is not None:  # inputs go where the model's weights are
+        x = x.to(device)
     _, t, _, h, w = x.shape
     if hasattr(model, "set_ground_truth"):
         d = np.stack(depth) if depth is not None else np.ones((t, h, w))
@@ -199,7 +219,8 @@ def _resize_nearest_centred(depth: np.ndarray, shape: tuple[int, int]) -> np.nda
 def run_mvdepth(model: Callable, sample: Sample, spec: Mapping) -> dict:
     """Multi-view depth of the key view (§4, RMVDB with the "quasi-optimal" source-view protocol).
 
-    Images are resized directly to ``resolution``; the key view (``key_view``, 0) goes first and the
+    Images are resized directly to ``resolution``; the key view (the sample's ``extra["keyview_idx"]``,
+    else the recipe's ``key_view``, 0) goes first and the
     chosen sources follow in their original order. Each source is first tried alone with the key view
     and ranked by AbsRel; then the best 1, 2, … sources are evaluated and the lowest-AbsRel result is
     the sample's. Metrics: :func:`~amb3r.evaluation.metrics.mvdepth_metrics` (median alignment, or
@@ -209,7 +230,8 @@ def run_mvdepth(model: Callable, sample: Sample, spec: Mapping) -> dict:
 
     if sample.depth is None:
         raise DataError(f"{sample.name}: multi-view depth needs the key view's GT depth")
-    key = int(spec.get("key_view", 0))
+    # the sample's own key view (RMVD: KITTI 10, ScanNet 3) wins over the recipe's default
+    key = int(sample.extra.get("keyview_idx", spec.get("key_view", 0)))
     size = spec["resolution"]
     alignment = spec.get("alignment", "median")
     images = [resize_direct(im, size) for im in sample.images]
@@ -272,6 +294,10 @@ def run_vo_sequence(model_cfg: Mapping, sample: Sample, spec: Mapping) -> dict:
     ate_all, ate_kf = [], []
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(spec["out_dir"]) / sample.name if spec.get("out_dir") else Path(tmp)
+        source, gt, stride = sample.extra.get("path"), sample.extra.get("gt"), int(spec.get("stride", 1))
+        if sample.extra.get("layout") == "sevenscenes":  # per-frame files: staged as a TUM folder
+            staged = stage_sevenscenes_vo(sample, root / "input", stride, with_depth=_is_oracle(model_cfg))
+            source, gt, stride = str(staged), str(staged / "groundtruth.txt"), 1
         for k in range(runs):
             cfg = OmegaConf.merge(
                 base,
@@ -279,13 +305,14 @@ def run_vo_sequence(model_cfg: Mapping, sample: Sample, spec: Mapping) -> dict:
                     "model": OmegaConf.to_container(model_cfg, resolve=False)
                     if OmegaConf.is_config(model_cfg)
                     else dict(model_cfg),
-                    "input": sample.extra["path"],
-                    "gt": sample.extra["gt"],
-                    "stride": int(spec.get("stride", 1)),
+                    "input": source,
+                    "gt": gt,
+                    "stride": stride,
                     "out": str(root / f"run{k}"),
                     "progress": False,
                     "seed": k,
                     **({"resolution": list(spec["resolution"])} if spec.get("resolution") else {}),
+                    **({"autocast": bool(spec["autocast"])} if spec.get("autocast") is not None else {}),
                 },
                 dict(spec.get("vo") or {}),
             )
@@ -300,11 +327,64 @@ def run_vo_sequence(model_cfg: Mapping, sample: Sample, spec: Mapping) -> dict:
     return {
         "name": sample.name,
         "runs": runs,
+        "stride": int(spec.get("stride", 1)),
         "ate_all": mean(ate_all),
         "ate_kf": mean(ate_kf),
         "ate_all_runs": ate_all,
         "ate_kf_runs": ate_kf,
     }
+
+
+def stage_sevenscenes_vo(sample: Sample, folder: Path, stride: int = 1, with_depth: bool = False) -> Path:
+    """A TUM-layout folder of every ``stride``-th frame of a 7-Scenes sequence (:class:`SevenScenesVoReader`).
+
+    ``rgb/`` links to the colour images, ``rgb.txt`` with timestamps ``i / 30`` s (the Kinect's 30 Hz;
+    ``i`` = the frame's index in the sequence), ``groundtruth.txt`` (the GT camera-to-world poses). With
+    ``with_depth`` (the oracle) also ``depth.txt`` / ``depth/`` (the registered ``depth.proj.png`` decoded
+    as §10.1: mm, 65535 -> 0, > 10 m or < 1 mm -> 0, re-encoded at TUM's 5000 per metre) and
+    ``calibration.txt`` (525, 525, 320, 240 for 640x480, scaled to the image size).
+    """
+    import os
+
+    import cv2
+
+    from amb3r.io.depth import write_depth_png
+    from amb3r.io.trajectory import write_tum
+
+    if stride < 1:
+        raise DataError(f"stride must be >= 1, got {stride}")
+    sel = list(range(0, len(sample.extra["frames"]), stride))
+    if len(sel) < 2:
+        raise DataError(f"{sample.name}: stride {stride} leaves {len(sel)} frame of "
+                        f"{len(sample.extra['frames'])}; VO needs at least 2")
+    (folder / "rgb").mkdir(parents=True, exist_ok=True)
+    stamps = np.asarray(sel, dtype=np.float64) / 30.0
+    rgb, dep = ["# timestamp filename"], ["# timestamp filename"]
+    for t, i in zip(stamps, sel, strict=True):
+        src = Path(sample.extra["frames"][i])
+        link = folder / "rgb" / src.name
+        if not link.exists():
+            os.symlink(src.resolve(), link)
+        rgb.append(f"{t:.6f} rgb/{src.name}")
+        if with_depth:
+            dpath = Path(sample.extra["depth"][i])
+            q = cv2.imread(str(dpath), cv2.IMREAD_UNCHANGED) if dpath.is_file() else None
+            if q is None or q.ndim != 2:
+                raise DataError(f"model=oracle needs the registered 7-Scenes depth; not found or not a "
+                                f"16-bit PNG: {dpath} (made by the reference's 7scenes_preprocessing; "
+                                "docs/evaluation.md)")
+            d = q.astype(np.float32) / 1000.0
+            d[(q == 65535) | (d > 10.0) | (d < 1e-3)] = 0.0
+            write_depth_png(folder / "depth" / f"{src.name[: -len('.color.png')]}.png", d)
+            dep.append(f"{t:.6f} depth/{src.name[: -len('.color.png')]}.png")
+    (folder / "rgb.txt").write_text("\n".join(rgb) + "\n")
+    write_tum(folder / "groundtruth.txt", stamps, sample.poses[sel])
+    if with_depth:
+        (folder / "depth.txt").write_text("\n".join(dep) + "\n")
+        h, w = cv2.imread(str(sample.extra["frames"][0]), cv2.IMREAD_UNCHANGED).shape[:2]
+        k = (525.0 * w / 640.0, 525.0 * h / 480.0, 320.0 * w / 640.0, 240.0 * h / 480.0)
+        (folder / "calibration.txt").write_text(" ".join(repr(v) for v in k) + "\n")
+    return folder
 
 
 def _is_oracle(model_cfg: Mapping) -> bool:
@@ -421,6 +501,7 @@ def run_sfm_scene(model_cfg: Mapping, sample: Sample, spec: Mapping) -> dict:
                     "seed": k,
                     "device": str(spec.get("device", "auto")),
                     **({"resolution": list(spec["resolution"])} if spec.get("resolution") else {}),
+                    **({"autocast": bool(spec["autocast"])} if spec.get("autocast") is not None else {}),
                 },
                 dict(spec.get("sfm") or {}),
             )
