@@ -1,0 +1,32 @@
+"""`make demo`'s plumbing at a tiny scale: every stage runs, hands its export to the next, and the table's
+rows come from the run (the real demo's numbers are in the README)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_demo_runs_all_stages_and_writes_results(tmp_path) -> None:
+    env = dict(os.environ, OMP_NUM_THREADS="1", WANDB_MODE="offline")
+    cmd = [sys.executable, "-m", "amb3r.cli.demo", "--out", str(tmp_path), "--scale", "0.02",
+           "--train-scenes", "2", "--val-scenes", "1", "--eval-samples", "2", "--threads", "1"]  # fmt: skip
+    run = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, (run.stdout + run.stderr)[-3000:]
+    report = json.loads((tmp_path / "results.json").read_text())
+    for row in ("frontend", "backend"):
+        for key in ("abs_rel", "delta_1_25", "pointmap_err", "metric_scale_err"):
+            assert math.isfinite(report[row][key]), (row, key)
+        assert 0.0 <= report[row]["delta_1_25"] <= 1.0
+    # the back-end row is a different prediction than the front-end's (its injections were trained)
+    assert report["frontend"] != report["backend"]
+    stages = report["stages"]
+    assert list(stages) == ["frontend", "backend", "scale_head"]
+    assert all(s["global_step"] > 0 and Path(s["export"]).is_file() for s in stages.values())
+    assert "frontend" in run.stdout and "backend" in run.stdout  # the printed table
