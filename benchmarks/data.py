@@ -4,9 +4,12 @@
 
 Both paths decode the same frames (RGB + depth), crop/resize to a 518-wide bucket, and build the
 normalised ground truth; the shard path adds streaming, shuffling, pose-distance view sampling and the
-validity masks. One worker process (the number is per DataLoader worker); the two paths alternate for
-``--rounds`` rounds and each keeps its best. Also times each stage of a sample (decode RGB / depth / mask,
-crop + resize, colour jitter, ground truth). Prints a table and writes JSON.
+validity masks (skipped where the writer recorded ``mask_in_depth``). A third path is the shard reader
+without the index cache and the mask skip (tar headers parsed on every pass, masks always decoded).
+One worker process (the number is per DataLoader worker); the paths alternate for ``--rounds`` rounds
+and each keeps its best, in samples per CPU-second of the process (robust to other load on shared
+cores) and in samples/s. Also times each stage of a sample (decode RGB / depth / mask, crop + resize,
+colour jitter, ground truth). Prints a table and writes JSON.
 """
 
 from __future__ import annotations
@@ -32,8 +35,15 @@ from data_prep.synthetic import build_sequence, write_synthetic_shards  # noqa: 
 from data_prep.synthetic.generate import write_sequence  # noqa: E402
 
 
-def _files_path(seq_dirs: list[Path], n_samples: int, views: int, size: tuple[int, int], seed: int) -> float:
-    """samples/s when each sample's frames are read from individual PNG files (same processing)."""
+def _timed(fn, *args) -> tuple[float, float]:
+    """(samples/s wall, samples per CPU-second of this process) of ``fn(*args) -> number of samples``."""
+    c0, w0 = time.process_time(), time.perf_counter()
+    n = fn(*args)
+    return n / (time.perf_counter() - w0), n / (time.process_time() - c0)
+
+
+def _files_path(seq_dirs: list[Path], n_samples: int, views: int, size: tuple[int, int], seed: int) -> int:
+    """Each sample's frames read from individual PNG files (same processing); returns the sample count."""
     rng = np.random.default_rng(seed)
     metas = []
     for d in seq_dirs:
@@ -42,7 +52,6 @@ def _files_path(seq_dirs: list[Path], n_samples: int, views: int, size: tuple[in
 
         _, poses = read_tum(d / "groundtruth.txt")
         metas.append((d, np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]]), poses))
-    t0 = time.perf_counter()
     for _ in range(n_samples):
         d, K, poses = metas[int(rng.integers(len(metas)))]
         idx = rng.choice(len(poses), size=views, replace=False)
@@ -61,10 +70,10 @@ def _files_path(seq_dirs: list[Path], n_samples: int, views: int, size: tuple[in
         pts = depth_to_world_points(depth, Kt, pose)
         normalize_gt(pose, pts, depth, depth > 0)
         torch.from_numpy(np.stack(ims)).permute(0, 3, 1, 2).float().div(255)
-    return n_samples / (time.perf_counter() - t0)
+    return n_samples
 
 
-def _shards_path(root: Path, n_samples: int, views: int, size: tuple[int, int], seed: int) -> float:
+def _shards_path(root: Path, n_samples: int, views: int, size: tuple[int, int], seed: int) -> int:
     ds = ShardTrainingSet(
         [Source("bench", path=str(root))],
         samples_per_epoch=n_samples,
@@ -76,9 +85,26 @@ def _shards_path(root: Path, n_samples: int, views: int, size: tuple[int, int], 
         rank=0,
         world_size=1,
     )
-    t0 = time.perf_counter()
-    n = sum(b["images"].shape[0] for b in EpochLoader(ds, num_workers=0))
-    return n / (time.perf_counter() - t0)
+    return sum(b["images"].shape[0] for b in EpochLoader(ds, num_workers=0))
+
+
+def _shards_path_baseline(root: Path, n_samples: int, views: int, size: tuple[int, int], seed: int) -> int:
+    """The shard path as the previous session read it: tar headers parsed on every pass (no index cache)
+    and the validity mask decoded even where the stored depth already holds it."""
+    from amb3r.data import shards
+
+    orig_cache, orig_init = shards._cache_index, shards.RawChunk.__init__
+
+    def init(self, *a, **k):
+        orig_init(self, *a, **k)
+        self.meta["mask_in_depth"] = False
+
+    shards.clear_index_cache()
+    shards._cache_index, shards.RawChunk.__init__ = (lambda *_: None), init
+    try:
+        return _shards_path(root, n_samples, views, size, seed)
+    finally:
+        shards._cache_index, shards.RawChunk.__init__ = orig_cache, orig_init
 
 
 def _stage_breakdown(root: Path, n_samples: int, views: int, size: tuple[int, int], seed: int) -> dict:
@@ -115,7 +141,7 @@ def _stage_breakdown(root: Path, n_samples: int, views: int, size: tuple[int, in
             t1 = time.perf_counter()
             dep = c.depth(i)
             t2 = time.perf_counter()
-            m = c.mask(i)
+            m = None if c.meta.get("mask_in_depth") else c.mask(i)  # as build_sample
             t3 = time.perf_counter()
             if m is not None:
                 dep = dep * m
@@ -153,7 +179,7 @@ def main() -> None:
     ap.add_argument("--target", type=int, nargs=2, default=(518, 392), metavar=("W", "H"))
     ap.add_argument("--json", type=Path, default=Path("benchmarks/results/data.json"))
     ap.add_argument("--render-fps-frames", type=int, default=200)
-    ap.add_argument("--rounds", type=int, default=3, help="alternating rounds of both paths (best kept)")
+    ap.add_argument("--rounds", type=int, default=4, help="alternating rounds of the paths (best kept)")
     a = ap.parse_args()
     torch.set_num_threads(1)
     size = tuple(a.target)
@@ -186,14 +212,24 @@ def main() -> None:
             spec.poses, spec.timestamps = spec.poses[::stride], spec.timestamps[::stride]
             write_sequence(spec, tmp / f"seq{k}", workers=1)
             seqs.append(tmp / f"seq{k}")
-        # alternate the two paths and keep each one's best round: the cores are shared, so the load
-        # changes during a run and a single sequential measurement favours whichever ran in a quiet moment
-        sh, fi = [], []
+        # alternate the paths and keep each one's best round: the cores are shared, so the load changes
+        # during a run and a single sequential measurement favours whichever ran in a quiet moment; CPU
+        # time of this process as well as wall time, since other work on the cores inflates the wall time
+        paths = {"shards": _shards_path, "shards_baseline": _shards_path_baseline, "files": _files_path}
+        rounds: dict = {k: [] for k in paths}
         for _ in range(a.rounds):
-            sh.append(_shards_path(tmp / "shards", a.samples, a.views, size, 0))
-            fi.append(_files_path(seqs, a.samples, a.views, size, 0))
-        results["shards_samples_per_s_rounds"], results["files_samples_per_s_rounds"] = sh, fi
-        results["shards_samples_per_s"], results["files_samples_per_s"] = max(sh), max(fi)
+            for k, fn in paths.items():
+                rounds[k].append(_timed(fn, seqs if k == "files" else tmp / "shards", a.samples, a.views,
+                                        size, 0))  # fmt: skip
+        for k, rs in rounds.items():
+            results[f"{k}_samples_per_s_rounds"] = [r[0] for r in rs]
+            results[f"{k}_samples_per_cpu_s_rounds"] = [r[1] for r in rs]
+            results[f"{k}_samples_per_s"] = max(r[0] for r in rs)
+            results[f"{k}_samples_per_cpu_s"] = max(r[1] for r in rs)
+        results["shards_over_files_cpu"] = (
+            results["shards_samples_per_cpu_s"] / results["files_samples_per_cpu_s"]
+        )
+        results["shards_over_files_wall"] = results["shards_samples_per_s"] / results["files_samples_per_s"]
         results["stage_ms_per_sample"] = _stage_breakdown(tmp / "shards", a.samples, a.views, size, 0)
     # synthetic generator at 224x168 (render + PNG writing, TUM layout): CPU time of one process (frames per
     # CPU-second, what one core gives) and wall time with 1 and 2 worker processes
@@ -208,16 +244,23 @@ def main() -> None:
         results["generator_fps_wall_2procs"] = a.render_fps_frames / (time.perf_counter() - w0)
     results["load_average_1min"] = os.getloadavg()[0]
     rows = [
-        ("pipeline", "samples/s", f"{a.views} views -> {size[0]}x{size[1]} from {a.width}x{a.height}"),
         (
-            "shards (full pipeline)",
-            f"{results['shards_samples_per_s']:.2f}",
-            "best of " + " ".join(f"{x:.2f}" for x in sh),
+            "pipeline",
+            "samples/CPU-s",
+            f"wall samples/s; {a.views} views -> {size[0]}x{size[1]} from "
+            f"{a.width}x{a.height}, best of {a.rounds} alternating rounds",
         ),
+    ]
+    for k, label in (("shards", "shards (full pipeline)"), ("shards_baseline", "shards, no cache/mask skip"),
+                     ("files", "individual files")):  # fmt: skip
+        rows.append(
+            (label, f"{results[f'{k}_samples_per_cpu_s']:.2f}", f"{results[f'{k}_samples_per_s']:.2f}")
+        )
+    rows += [
         (
-            "individual files",
-            f"{results['files_samples_per_s']:.2f}",
-            "best of " + " ".join(f"{x:.2f}" for x in fi),
+            "shards / files",
+            f"{results['shards_over_files_cpu']:.3f}x",
+            f"{results['shards_over_files_wall']:.3f}x",
         ),
         (
             "generator 224x168 1 proc",

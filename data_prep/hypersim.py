@@ -1,6 +1,6 @@
 """Hypersim (apple/ml-hypersim) -> shards.
-``python -m data_prep.hypersim src=DIR out=DIR [camera_params=CSV stride=1 chunk=64 workers=0
-image_format=jpg]``
+``python -m data_prep.hypersim src=DIR out=DIR [camera_params=CSV split=train|val|test split_csv=CSV
+stride=1 chunk=64 workers=0 image_format=jpg]``
 
 Layout (as downloaded, one folder per scene ``ai_VVV_NNN``; ``src`` may be one scene or a folder of them):
 ``images/scene_cam_NN_final_hdf5/frame.IIII.color.hdf5`` (linear HDR RGB ``(H, W, 3)``),
@@ -30,6 +30,11 @@ Conversion:
 - depth: planar ``z = distance / |K^-1 (i, j, 1)|`` along the (rotated) optical axis.
 - pose: camera-to-world in OpenCV axes, ``R_world_from_cam diag(1, -1, -1) R^T``, centre
   ``position * meters_per_asset_unit``.
+- split: ml-hypersim's ``metadata_images_split_scene_v1.csv`` (columns ``scene_name, camera_name,
+  frame_id, included_in_public_release, exclude_reason, split_partition_name``; ``split_csv=``, or found
+  at ``src/``). When it is there, frames it excludes from the public release (or does not list) are
+  skipped; with ``split=`` only that partition's frames are converted. The summary's ``split`` counts
+  the frames skipped, by reason. ``stride`` then thins the kept frames.
 """
 
 from __future__ import annotations
@@ -54,6 +59,8 @@ DEFAULTS = {
     "src": None,
     "out": None,
     "camera_params": "",
+    "split": "",
+    "split_csv": "",
     "stride": 1,
     "chunk": 64,
     "workers": 0,
@@ -64,6 +71,8 @@ GAMMA = 1.0 / 2.2  # ml-hypersim tone mapping: gamma, percentile, target brightn
 PERCENTILE = 90
 BRIGHTNESS_TARGET = 0.8
 BRIGHTNESS_EPS = 1e-4
+SPLITS = ("train", "val", "test")
+SPLIT_CSV = "metadata_images_split_scene_v1.csv"
 STANDARD_HFOV = np.pi / 3  # the standard Hypersim camera: 60° horizontal field of view
 GL_TO_CV = np.diag([1.0, -1.0, -1.0])  # Hypersim camera axes (x right, y up, z back) -> OpenCV
 
@@ -149,6 +158,51 @@ def read_camera_params(path: Path) -> dict[str, dict[str, str]]:
         return {r["scene_name"]: r for r in csv.DictReader(fh)}
 
 
+def read_split_csv(path: Path) -> dict[tuple[str, str], dict[int, tuple[bool, str, str]]]:
+    """``metadata_images_split_scene_v1.csv`` -> {(scene, camera): {frame_id: (included in the public
+    release, exclude reason, partition)}}."""
+    out: dict[tuple[str, str], dict[int, tuple[bool, str, str]]] = {}
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        need = {"scene_name", "camera_name", "frame_id", "included_in_public_release", "split_partition_name"}
+        if not need <= set(reader.fieldnames or ()):
+            raise InputError(f"{path}: not ml-hypersim's split CSV (needs columns {sorted(need)})")
+        for r in reader:
+            included = r["included_in_public_release"].strip().lower() in ("true", "1", "yes")
+            reason = (r.get("exclude_reason") or "").strip()
+            cam = out.setdefault((r["scene_name"].strip(), r["camera_name"].strip()), {})
+            cam[int(float(r["frame_id"]))] = (included, reason, r["split_partition_name"].strip())
+    return out
+
+
+def split_frames(
+    listed: dict[int, tuple[bool, str, str]] | None, ids: list[int], split: str, counts: dict[str, int]
+) -> list[int]:
+    """The frame ids of ``ids`` that the split CSV keeps (in the public release, and in partition
+    ``split`` unless it is empty); the others are counted in ``counts`` by reason."""
+    keep = []
+    for k in ids:
+        row = None if listed is None else listed.get(k)
+        if row is None:
+            reason = "not listed in the split CSV"
+        elif not row[0]:
+            reason = f"excluded ({row[1] or 'no reason given'})"
+        elif split and row[2] != split:
+            reason = f"in split {row[2] or '(none)'}"
+        else:
+            keep.append(k)
+            continue
+        counts[reason] = counts.get(reason, 0) + 1
+    return keep
+
+
+def frame_ids_on_disk(scene: Path, cam: str) -> list[int]:
+    img = scene / "images"
+    paths = list((img / f"scene_{cam}_final_hdf5").glob("frame.*.color.hdf5"))
+    paths += (img / f"scene_{cam}_geometry_hdf5").glob("frame.*.depth_meters.hdf5")
+    return sorted({_frame_index(p) for p in paths})
+
+
 def _M_from_row(row: dict[str, str]) -> np.ndarray:
     return np.array([[float(row[f"M_cam_from_uv_{a}{b}"]) for b in range(3)] for a in range(3)])
 
@@ -165,14 +219,21 @@ def meters_per_asset_unit(scene: Path, row: dict[str, str] | None) -> float:
     raise InputError(f"{p}: missing (or without meters_per_asset_unit); cannot scale {scene.name} to metres")
 
 
-def camera_frames(scene: Path, cam: str, row: dict[str, str] | None, stride: int) -> list[FrameRef]:
-    """The frames of trajectory ``cam`` of ``scene`` with K and OpenCV camera-to-world poses in metres.
+def camera_frames(
+    scene: Path, cam: str, row: dict[str, str] | None, stride: int, keep: list[int] | None = None
+) -> list[FrameRef]:
+    """The frames of trajectory ``cam`` of ``scene`` with K and OpenCV camera-to-world poses in metres;
+    only frames ``keep`` (all when None), then every ``stride``-th.
 
     Image size comes from the first colour file; a refused camera model raises InputError."""
     img = scene / "images"
     colors = sorted((img / f"scene_{cam}_final_hdf5").glob("frame.*.color.hdf5"))
     depths = sorted((img / f"scene_{cam}_geometry_hdf5").glob("frame.*.depth_meters.hdf5"))
-    ids = sorted({_frame_index(p) for p in colors + depths})[::stride]
+    ids = sorted({_frame_index(p) for p in colors + depths})
+    if keep is not None:
+        kept = set(keep)
+        ids = [k for k in ids if k in kept]
+    ids = ids[::stride]
     if not ids:
         return []
     shape_src = colors[0] if colors else depths[0]
@@ -261,6 +322,16 @@ def main(argv: list[str]) -> dict:
             "no metadata_camera_parameters.csv: assuming the standard 60° pinhole for every scene "
             "(wrong for tilt-shift scenes; pass camera_params=...)"
         )
+    split = str(a["split"] or "")
+    if split and split not in SPLITS:
+        raise InputError(f"split={split!r}: expected one of {', '.join(SPLITS)} (or leave it out for all)")
+    split_path = Path(a["split_csv"]) if a["split_csv"] else src / SPLIT_CSV
+    if a["split_csv"] and not split_path.is_file():
+        raise InputError(f"split_csv={split_path} does not exist (ml-hypersim's {SPLIT_CSV})")
+    split_rows = read_split_csv(split_path) if split_path.is_file() else None
+    if split and split_rows is None:
+        raise InputError(f"split={split} needs ml-hypersim's {SPLIT_CSV}: pass split_csv=, or put it in src/")
+    skipped_by_split: dict[str, int] = {}
     jobs, refused = [], []
     for s in scenes:
         if params is not None and s.name not in params:
@@ -270,12 +341,18 @@ def main(argv: list[str]) -> dict:
         for cam_dir in sorted((s / "_detail").glob("cam_*")):
             if not (s / "images" / f"scene_{cam_dir.name}_final_hdf5").is_dir():
                 continue
+            keep = None
+            if split_rows is not None:
+                listed = split_rows.get((s.name, cam_dir.name))
+                keep = split_frames(listed, frame_ids_on_disk(s, cam_dir.name), split, skipped_by_split)
+                if not keep:
+                    continue
             jobs.append(
                 SceneJob(
                     "hypersim",
                     f"{s.name}_{cam_dir.name}",
                     "indoor",
-                    partial(camera_frames, s, cam_dir.name, row, int(a["stride"])),
+                    partial(camera_frames, s, cam_dir.name, row, int(a["stride"]), keep),
                     out,
                     int(a["chunk"]),
                     str(a["image_format"]),
@@ -284,11 +361,18 @@ def main(argv: list[str]) -> dict:
                 )
             )
     if not jobs:
-        raise InputError(f"{src}: no Hypersim camera trajectory to convert; {'; '.join(refused)}")
+        why = "; ".join(refused + [f"{n} frames {r}" for r, n in skipped_by_split.items()])
+        raise InputError(f"{src}: no Hypersim camera trajectory to convert; {why}")
     summary = run_conversion(jobs, out, workers=int(a["workers"]), desc="Hypersim trajectories")
     summary["camera_model"] = (
         str(params_path) if params is not None else "standard 60° pinhole (no camera_params)"
     )
+    summary["split"] = {
+        "csv": str(split_path) if split_rows is not None else None,
+        "partition": split or "all",
+        "frames_skipped": sum(skipped_by_split.values()),
+        "by_reason": skipped_by_split,
+    }
     summary["scenes_failed"] += [{"error": m} for m in refused]
     print(json.dumps(summary))
     return summary

@@ -13,9 +13,10 @@ import cv2
 import numpy as np
 import torch
 
-from amb3r.errors import DataError, InputError
+from amb3r.data.shards import encode_png_fast
+from amb3r.errors import InputError
 from amb3r.io.colmap import model_from_poses, write_model
-from amb3r.io.depth import TUM_DEPTH_FACTOR, encode_depth_png
+from amb3r.io.depth import TUM_DEPTH_FACTOR, depth_to_png16
 from amb3r.io.trajectory import read_kitti, read_tum, write_tum
 
 from . import scenes as S
@@ -182,17 +183,26 @@ def render_frames(spec: SequenceSpec, workers: int = 1) -> list[dict]:
     return out
 
 
-def _write_range(spec: SequenceSpec, idx: list[int], out: Path, threads: int, n_points: int = 0) -> list:
+def _write_range(
+    spec: SequenceSpec, idx: list[int], out: Path, threads: int, n_points: int = 0, legacy: bool = False
+) -> list:
     """Render and write frames ``idx``; returns, per frame, ``n_points`` surface samples
-    ``(i, uv (M, 2), xyz (M, 3) world, rgb (M, 3) uint8)`` for the ground-truth COLMAP model."""
+    ``(i, uv (M, 2), xyz (M, 3) world, rgb (M, 3) uint8)`` for the ground-truth COLMAP model.
+    ``legacy``: the previous renderer and PNG settings (a baseline for ``benchmarks/synthetic.py``)."""
     torch.set_num_threads(threads)
-    r = Renderer(spec.scene, spec.K, spec.width, spec.height)
+    cv2.setNumThreads(1)
+    if legacy:
+        from ._render_v1 import Renderer as RendererV1
+
+        r, write = RendererV1(spec.scene, spec.K, spec.width, spec.height), _write_frame_v1
+    else:
+        r, write = Renderer(spec.scene, spec.K, spec.width, spec.height), _write_frame
     samples = []
     with ThreadPoolExecutor(2) as pool:  # PNG encoding releases the GIL: overlap it with ray casting
         futs = []
         for i in idx:
             v = r.render(spec.poses[i])
-            futs.append(pool.submit(_write_frame, out, i, v["rgb"], v["depth"]))
+            futs.append(pool.submit(write, out, i, v["rgb"], v["depth"]))
             if n_points:
                 samples.append((i, *_surface_samples(spec, i, v, n_points)))
         for f in futs:
@@ -215,13 +225,16 @@ def _surface_samples(spec: SequenceSpec, i: int, view: dict, n: int):
 
 
 def _write_frame(out: Path, i: int, rgb: np.ndarray, depth: np.ndarray) -> None:
-    ok, buf = cv2.imencode(
-        ".png",
-        cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
-        [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE],
-    )
-    if not ok:
-        raise DataError(f"could not encode frame {i} as PNG")
+    (out / "rgb" / f"{i:06d}.png").write_bytes(encode_png_fast(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)))
+    (out / "depth" / f"{i:06d}.png").write_bytes(encode_png_fast(depth_to_png16(depth, TUM_DEPTH_FACTOR)))
+
+
+def _write_frame_v1(out: Path, i: int, rgb: np.ndarray, depth: np.ndarray) -> None:
+    """The previous session's PNG settings (adaptive filters), for the baseline."""
+    from amb3r.io.depth import encode_depth_png
+
+    params = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
+    _, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), params)
     (out / "rgb" / f"{i:06d}.png").write_bytes(buf.tobytes())
     (out / "depth" / f"{i:06d}.png").write_bytes(encode_depth_png(depth, TUM_DEPTH_FACTOR))
 
@@ -246,7 +259,7 @@ def _gt_model(spec: SequenceSpec, names: list[str], samples: list):
     return model
 
 
-def write_sequence(spec: SequenceSpec, out: str | Path, workers: int = 0) -> dict:
+def write_sequence(spec: SequenceSpec, out: str | Path, workers: int = 0, legacy: bool = False) -> dict:
     """Render ``spec`` into a TUM RGB-D layout folder ``out``.
 
     Writes ``rgb/%06d.png``, ``depth/%06d.png`` (16-bit, metres × 5000, 0 = beyond 13.1 m or sky),
@@ -262,11 +275,12 @@ def write_sequence(spec: SequenceSpec, out: str | Path, workers: int = 0) -> dic
     t0 = time.perf_counter()
     n_points = 64 if spec.trajectory == "unordered" else 0
     if workers <= 1:
-        threads = torch.get_num_threads()
+        threads, cv_threads = torch.get_num_threads(), cv2.getNumThreads()
         try:
-            samples = _write_range(spec, list(range(n)), out, 1, n_points)
+            samples = _write_range(spec, list(range(n)), out, 1, n_points, legacy)
         finally:
             torch.set_num_threads(threads)
+            cv2.setNumThreads(cv_threads)
     else:
         parts = [list(range(n))[k::workers] for k in range(workers)]
         with ProcessPoolExecutor(workers) as ex:
@@ -279,6 +293,7 @@ def write_sequence(spec: SequenceSpec, out: str | Path, workers: int = 0) -> dic
                     [out] * workers,
                     [1] * workers,
                     [n_points] * workers,
+                    [legacy] * workers,
                 )
                 for s in part
             ]

@@ -13,8 +13,15 @@ Every ray goes through an integer pixel index ``(u, v)`` with direction ``K^-1 [
 the camera), so the ray parameter of the first hit *is* the z-depth: the ground truth is exact by
 construction, in the same pixel convention as :mod:`amb3r.geometry.camera`.
 
-Colour is a solid (3-D) cell-noise texture at two scales times a view-independent Lambert shade, so
-the same surface point has the same colour in every view and matching is possible.
+Colour is a solid (3-D) cell-noise texture at two scales (looked up in precomputed random tables)
+times a view-independent Lambert shade, so the same surface point has the same colour in every view
+and matching is possible.
+
+Speed (CPU, one thread): per frame, the bounding boxes of all primitives are transformed, clipped to
+the near plane and projected at once (numpy), so primitives behind the camera, outside the image or
+beyond ``max_range`` cost nothing and the others are intersected only on the pixels of their
+projected bounding rectangle. The depth test and the primitive id are one ``minimum`` on int64 keys
+(the float32 ray parameter widened to float64, whose low mantissa bits then hold the id).
 """
 
 from __future__ import annotations
@@ -29,9 +36,15 @@ SCENE_TYPES = ("indoor", "object", "driving", "outdoor")
 _BIG = 1e10
 _MISS = 1e20
 _EPS = 1e-4
+_ID_BITS = 16  # low mantissa bits of the float64 key that hold the primitive id (float32 leaves 29 free)
+_ID_MASK = (1 << _ID_BITS) - 1
+_TABLE = 1 << 16  # entries of the texture noise tables
 
 # primitive type codes
 T_ROOM, T_BOX, T_SPHERE, T_CYL, T_GROUND = 0, 1, 2, 3, 4
+
+# the 12 edges of a box whose corners are ordered x-major, then y, then z (index = 4 ix + 2 iy + iz)
+_EDGES = np.array([(i, i | bit) for i in range(8) for bit in (1, 2, 4) if not i & bit])
 
 
 @dataclass
@@ -55,12 +68,23 @@ class Scene:
         return len(self.rooms) + len(self.boxes) + len(self.spheres) + len(self.cylinders) + len(self.grounds)
 
 
+def _noise_tables(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Random texture tables: brightness ``0.45 + 0.55 U`` (coarse cells) and per-channel tint
+    ``0.7 + 0.3 U`` (fine cells), ``(TABLE,)`` and ``(3, TABLE)`` float32."""
+    rng = np.random.default_rng(seed)
+    coarse = 0.45 + 0.55 * rng.random(_TABLE, dtype=np.float32)
+    fine = 0.7 + 0.3 * rng.random((3, _TABLE), dtype=np.float32)
+    return coarse, fine
+
+
+_COARSE, _FINE = _noise_tables(20240611)  # shared by all scenes; the per-material seed varies the cells
+_PRIMES = tuple(np.int32(p) for p in (73856093, 19349663, 83492791))
+
+
 class _Packed:
-    """The scene's primitives as float32 tensors, with bounding spheres for culling."""
+    """Per-primitive shading table and bounding boxes (scene frame) for the culling."""
 
     def __init__(self, scene: Scene):
-        f = torch.float32
-        self.scene = scene
         nr, nb, ns, nc, ng = (
             len(scene.rooms),
             len(scene.boxes),
@@ -68,65 +92,55 @@ class _Packed:
             len(scene.cylinders),
             len(scene.grounds),
         )
-        if len(scene.materials) != nr + nb + ns + nc + ng:
-            raise ValueError(
-                f"scene has {nr + nb + ns + nc + ng} primitives but {len(scene.materials)} materials"
-            )
-        self.offsets = np.cumsum([0, nr, nb, ns, nc])  # first global id of each type
-        self.room_lo = torch.tensor(np.array([r[0] for r in scene.rooms]).reshape(-1, 3), dtype=f)
-        self.room_hi = torch.tensor(np.array([r[1] for r in scene.rooms]).reshape(-1, 3), dtype=f)
-        self.box_lo = torch.tensor(np.array([b[0] for b in scene.boxes]).reshape(-1, 3), dtype=f)
-        self.box_hi = torch.tensor(np.array([b[1] for b in scene.boxes]).reshape(-1, 3), dtype=f)
-        self.sph_c = torch.tensor(np.array([s[0] for s in scene.spheres]).reshape(-1, 3), dtype=f)
-        self.sph_r = torch.tensor(np.array([s[1] for s in scene.spheres]).reshape(-1), dtype=f)
-        self.cyl = torch.tensor(np.array(scene.cylinders).reshape(-1, 5), dtype=f)
-        self.ground_h = torch.tensor(np.array(scene.grounds).reshape(-1), dtype=f)
-        # per global primitive: type, colour, cell size, seed, centre and half-size (for normals)
-        types = [T_ROOM] * nr + [T_BOX] * nb + [T_SPHERE] * ns + [T_CYL] * nc + [T_GROUND] * ng
-        centre = np.zeros((len(types), 3))
-        half = np.ones((len(types), 3))
+        n = nr + nb + ns + nc + ng
+        if len(scene.materials) != n:
+            raise ValueError(f"scene has {n} primitives but {len(scene.materials)} materials")
+        if n >= _ID_MASK:
+            raise ValueError(f"scene has {n} primitives; at most {_ID_MASK - 1} are supported")
+        # shading rows (one column per primitive id; id 0 = sky): centre (3), 1/half-size (3), is_sphere,
+        # is_cylinder, 4/cell (fine texture frequency), seed, colour (3). The "half-size" makes the hit
+        # point's largest |rel / half| component the face axis of a box, room, cylinder cap or ground.
+        centre = np.zeros((n, 3))
+        inv_half = np.ones((n, 3))
+        is_sph, is_cyl = np.zeros(n), np.zeros(n)
         for i, (lo, hi) in enumerate(scene.rooms + scene.boxes):
-            centre[i], half[i] = (np.asarray(lo) + hi) / 2, np.maximum((np.asarray(hi) - lo) / 2, 1e-6)
+            lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+            centre[i], inv_half[i] = (lo + hi) / 2, 1.0 / np.maximum((hi - lo) / 2, 1e-6)
         for j, (c, r) in enumerate(scene.spheres):
-            centre[nr + nb + j], half[nr + nb + j] = c, r
+            centre[nr + nb + j], inv_half[nr + nb + j] = c, 1.0 / r
+            is_sph[nr + nb + j] = 1
         for j, (cx, cy, r, z0, z1) in enumerate(scene.cylinders):
-            centre[nr + nb + ns + j] = (cx, cy, (z0 + z1) / 2)
-            half[nr + nb + ns + j] = (r, r, (z1 - z0) / 2)
+            k = nr + nb + ns + j
+            centre[k], inv_half[k] = (cx, cy, (z0 + z1) / 2), (1 / r, 1 / r, 2 / max(z1 - z0, 1e-6))
+            is_cyl[k] = 1
+        for j, h in enumerate(scene.grounds):  # the top face of a slab [h - 2, h]: |rel_z / 1| = 1
+            k = nr + nb + ns + nc + j
+            centre[k], inv_half[k] = (0, 0, h - 1), (0, 0, 1)
         mats = scene.materials
         color = np.array([m[0] for m in mats]).reshape(-1, 3)
-        inv_cell = np.array([1.0 / m[1] for m in mats]).reshape(-1, 1)
-        seed = np.array([int(m[2]) % (1 << 20) for m in mats]).reshape(-1, 1)  # exact in float32
-        props = np.hstack([centre, half, color, inv_cell, np.array(types).reshape(-1, 1), seed])
-        sky_row = np.array([[0, 0, 0, 1, 1, 1, 0, 0, 0, 1, -1, 0]])
-        # row 0 = no hit (sky), row k = primitive k - 1
-        self.props = torch.tensor(np.vstack([sky_row, props]), dtype=f)
-        # bounding spheres for culling (rooms and grounds are never culled)
-        self.box_bc = (self.box_lo + self.box_hi) / 2
-        self.box_br = ((self.box_hi - self.box_lo) / 2).norm(dim=-1)
-        self.cyl_bc = torch.stack([self.cyl[:, 0], self.cyl[:, 1], (self.cyl[:, 3] + self.cyl[:, 4]) / 2], -1)
-        self.cyl_br = torch.sqrt(self.cyl[:, 2] ** 2 + ((self.cyl[:, 4] - self.cyl[:, 3]) / 2) ** 2)
+        freq = np.array([4.0 / m[1] for m in mats])
+        seed = np.array([int(m[2]) % (1 << 20) for m in mats], dtype=np.float64)  # exact in float32
+        rows = np.vstack([centre.T, inv_half.T, is_sph, is_cyl, freq, seed, color.T])  # (13, n)
+        self.table = torch.tensor(np.hstack([np.zeros((13, 1)), rows]), dtype=torch.float32)  # (13, n + 1)
+        # bounding boxes of the primitives intersected in windows (boxes, spheres, cylinders): corners
+        # (P, 8, 3), x-major then y then z, and each one's global id
+        lohi = [(np.asarray(lo, np.float64), np.asarray(hi, np.float64)) for lo, hi in scene.boxes]
+        lohi += [(np.asarray(c, np.float64) - r, np.asarray(c, np.float64) + r) for c, r in scene.spheres]
+        lohi += [(np.array([cx - r, cy - r, z0]), np.array([cx + r, cy + r, z1])) for cx, cy, r, z0, z1 in
+                 scene.cylinders]  # fmt: skip
+        if lohi:
+            lo, hi = np.stack([a for a, _ in lohi]), np.stack([b for _, b in lohi])
+            sel = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)])  # (8, 3)
+            self.corners = np.where(sel[None] == 0, lo[:, None], hi[:, None])
+        else:
+            self.corners = np.zeros((0, 8, 3))
+        self.bb_centre = self.corners.mean(1)  # (P, 3)
+        self.bb_radius = np.linalg.norm(self.corners[:, 7] - self.corners[:, 0], axis=-1) / 2
         light = np.asarray(scene.light, dtype=np.float64)
-        self.light = torch.tensor(light / np.linalg.norm(light), dtype=f)
-        self.sky = torch.tensor(scene.sky, dtype=f)
-
-
-def _keep(bc: torch.Tensor, br: torch.Tensor, o: torch.Tensor, planes: torch.Tensor, max_range: float):
-    """Indices of bounding spheres ``(P, 3), (P,)`` that touch the view frustum and lie within range."""
-    if bc.shape[0] == 0:
-        return None
-    rel = bc - o
-    ok = (rel.norm(dim=-1) - br) < max_range
-    ok &= ((rel @ planes.T) > -br[:, None]).all(dim=-1)  # inside (or touching) all 4 side planes
-    return torch.nonzero(ok).squeeze(1)
-
-
-def _hash3(q: torch.Tensor, seed: torch.Tensor) -> torch.Tensor:
-    """Integer hash of lattice cells ``(R, 3) int32`` and seeds ``(R,)`` -> int32 ``(R,)`` (wrapping
-    arithmetic; only the low 24 bits are used)."""
-    h = (q[:, 0] * 73856093) ^ (q[:, 1] * 19349663) ^ (q[:, 2] * 83492791) ^ (seed * 1640531527)
-    h = (h ^ (h >> 15)) * 739982445
-    h = (h ^ (h >> 13)) * 1274126177
-    return h ^ (h >> 16)
+        light = light / np.linalg.norm(light)
+        self.light, self.light_abs = [float(v) for v in light], [float(abs(v)) for v in light]
+        sky = np.asarray(scene.sky, dtype=np.float64)
+        self.sky = ([float(v) for v in sky[0]], [float(v) for v in sky[1] - sky[0]])
 
 
 class Renderer:
@@ -136,32 +150,21 @@ class Renderer:
         scene: the scene.
         K: ``(3, 3)`` intrinsics in pixels (integer pixel centres).
         width, height: image size.
+        cull: False tests every primitive on every pixel (a reference for the culling in the tests).
     """
 
     def __init__(self, scene: Scene, K: np.ndarray, width: int, height: int, cull: bool = True):
         self.scene, self.width, self.height = scene, int(width), int(height)
-        self.cull = cull  # False: test every primitive on every pixel (a reference for the culling)
+        self.cull = cull
         self.K = np.asarray(K, dtype=np.float64)
         self.p = _Packed(scene)
         fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
-        v, u = torch.meshgrid(
-            torch.arange(height, dtype=torch.float64), torch.arange(width, dtype=torch.float64), indexing="ij"
-        )
-        self.dirs_cam = torch.stack([(u - cx) / fx, (v - cy) / fy, torch.ones_like(u)], -1).reshape(-1, 3)
-        # inward normals of the frustum's side planes in camera coordinates (through the corner rays)
-        corners = torch.tensor(
-            [
-                [(-0.5 - cx) / fx, (-0.5 - cy) / fy, 1],
-                [(width - 0.5 - cx) / fx, (-0.5 - cy) / fy, 1],
-                [(width - 0.5 - cx) / fx, (height - 0.5 - cy) / fy, 1],
-                [(-0.5 - cx) / fx, (height - 0.5 - cy) / fy, 1],
-            ],
-            dtype=torch.float64,
-        )
-        self.planes_cam = torch.stack(
-            [torch.linalg.cross(corners[i], corners[(i + 1) % 4]) for i in range(4)]
-        )
-        self.planes_cam = self.planes_cam / self.planes_cam.norm(dim=-1, keepdim=True)
+        # camera-frame ray directions are separable: (xn(u), yn(v), 1)
+        self._xn = (np.arange(width, dtype=np.float64) - cx) / fx
+        self._yn = (np.arange(height, dtype=np.float64) - cy) / fy
+        dn = np.sqrt(self._xn[None, :] ** 2 + self._yn[:, None] ** 2 + 1.0)
+        self.dir_norm = torch.from_numpy(dn.astype(np.float32))  # |d| is rotation-invariant
+        self.dd = self.dir_norm**2
         self.scene_from_world = np.linalg.inv(scene.world_from_scene)
         # plain Python floats: numpy scalars in tensor arithmetic cost a tensor conversion each
         self._rooms = [(tuple(map(float, lo)), tuple(map(float, hi))) for lo, hi in scene.rooms]
@@ -169,64 +172,57 @@ class Renderer:
         self._spheres = [(tuple(map(float, c)), float(r)) for c, r in scene.spheres]
         self._cyls = [tuple(map(float, c)) for c in scene.cylinders]
         self._grounds = [float(h) for h in scene.grounds]
-        self._props_t = self.p.props.T.contiguous()
-        self._box_corners = [
-            np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-            for lo, hi in self._boxes
-        ]  # (12, N + 1): one gather gives contiguous rows
-        self.dir_norm = self.dirs_cam.norm(dim=-1).to(torch.float32)  # rotation-invariant
-        self.dd = (self.dir_norm**2).reshape(height, width).contiguous()
-        self._ez = torch.tensor([0.0, 0.0, 1.0])
+        # windowed primitives in the order of _Packed.corners: (kind, params, global id)
+        kinds = [("box", b) for b in self._boxes] + [("sphere", s) for s in self._spheres]
+        kinds += [("cyl", c) for c in self._cyls]
+        self._windowed = [(k, prm, len(self._rooms) + 1 + i) for i, (k, prm) in enumerate(kinds)]
+        self._sky_key = int(np.array(_BIG, np.float64).view(np.int64))
 
-    def _window(self, c_cam: np.ndarray, r: float) -> tuple[int, int, int, int] | None:
-        """Conservative pixel window ``(u0, u1, v0, v1)`` (exclusive ends) of a bounding sphere with centre
-        ``c_cam (3,)`` in camera coordinates; None when it lies outside the image."""
-        x, y, z = c_cam
+    def _windows(self, cam_from_scene: np.ndarray) -> np.ndarray:
+        """Pixel windows ``(P, 4)`` int ``(u0, u1, v0, v1)`` (exclusive ends; ``u0 >= u1`` = not visible)
+        of all windowed primitives' bounding boxes for a camera ``cam_from_scene (4, 4)``.
+
+        The window is the bounding rectangle of the projection of the box's part in front of the near
+        plane ``z = _EPS`` (its corners in front plus the points where its edges cross that plane):
+        every hit (which has ``z = t > _EPS``) projects inside it. All boxes at once.
+        """
         W, H = self.width, self.height
+        P = len(self.p.corners)
         if not self.cull:
-            return 0, W, 0, H
-        if z - r <= 1e-3:  # reaches behind the image plane: no tight bound
-            return 0, W, 0, H
+            return np.tile(np.array([0, W, 0, H]), (P, 1))
+        R, t = cam_from_scene[:3, :3], cam_from_scene[:3, 3]
+        win = np.zeros((P, 4), np.int64)
+        # beyond max_range (long drives have hundreds of buildings): dropped before any other work
+        near = np.flatnonzero(
+            np.linalg.norm(self.p.bb_centre @ R.T + t, axis=-1) - self.p.bb_radius <= self.scene.max_range
+        )
+        if len(near) == 0:
+            return win
+        c = self.p.corners[near] @ R.T + t  # (P', 8, 3) camera frame
+        z = c[..., 2]
+        zn = _EPS
+        a, b = c[:, _EDGES[:, 0]], c[:, _EDGES[:, 1]]  # (P, 12, 3)
+        za, zb = a[..., 2] - zn, b[..., 2] - zn
+        cross = za * zb < 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w = np.where(cross, za / np.where(cross, za - zb, 1.0), 0.0)
+        e = a + w[..., None] * (b - a)  # on the near plane where cross
+        pts = np.concatenate([c, e], 1)  # (P, 20, 3)
+        ok = np.concatenate([z > zn, cross], 1)
+        zs = np.where(ok, np.maximum(pts[..., 2], zn), 1.0)
         fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
-        near, far = z - r, z + r
-        u_hi = fx * (x + r) / (near if x + r > 0 else far) + cx
-        u_lo = fx * (x - r) / (far if x - r > 0 else near) + cx
-        v_hi = fy * (y + r) / (near if y + r > 0 else far) + cy
-        v_lo = fy * (y - r) / (far if y - r > 0 else near) + cy
-        u0, u1 = max(int(np.floor(u_lo)), 0), min(int(np.ceil(u_hi)) + 1, W)
-        v0, v1 = max(int(np.floor(v_lo)), 0), min(int(np.ceil(v_hi)) + 1, H)
-        if u0 >= u1 or v0 >= v1:
-            return None
-        return u0, u1, v0, v1
-
-    def _corner_window(self, corners: np.ndarray, cam_from_scene: np.ndarray, max_range: float):
-        """Pixel window of a box: the bounding rectangle of its part in front of the camera (corners in
-        front plus the points where its edges cross the near plane). Tighter than a bounding sphere for
-        tall or long boxes such as buildings beside the road. None when not visible or too far."""
-        if not self.cull:
-            return 0, self.width, 0, self.height
-        c = corners @ cam_from_scene[:3, :3].T + cam_from_scene[:3, 3]
-        if np.linalg.norm(c.mean(0)) - np.linalg.norm(corners[0] - corners[7]) / 2 > max_range:
-            return None
-        zn = 1e-3
-        z = c[:, 2]
-        if z.max() <= zn:
-            return None
-        pts = c[z > zn]
-        if len(pts) < 8:
-            a, b = c[_EDGES[:, 0]], c[_EDGES[:, 1]]
-            cross = (a[:, 2] - zn) * (b[:, 2] - zn) < 0
-            if cross.any():
-                a, b = a[cross], b[cross]
-                w = (zn - a[:, 2]) / (b[:, 2] - a[:, 2])
-                pts = np.vstack([pts, a + w[:, None] * (b - a)])
-        fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
-        u, v = fx * pts[:, 0] / pts[:, 2] + cx, fy * pts[:, 1] / pts[:, 2] + cy
-        u0, u1 = max(int(np.floor(u.min())) - 1, 0), min(int(np.ceil(u.max())) + 2, self.width)
-        v0, v1 = max(int(np.floor(v.min())) - 1, 0), min(int(np.ceil(v.max())) + 2, self.height)
-        if u0 >= u1 or v0 >= v1:
-            return None
-        return u0, u1, v0, v1
+        u, v = fx * pts[..., 0] / zs + cx, fy * pts[..., 1] / zs + cy
+        inf = np.inf
+        u_lo, u_hi = np.where(ok, u, inf).min(1), np.where(ok, u, -inf).max(1)
+        v_lo, v_hi = np.where(ok, v, inf).min(1), np.where(ok, v, -inf).max(1)
+        big = 4.0 * (W + H)
+        u0 = np.clip(np.floor(np.clip(u_lo, -big, big)) - 1, 0, W)
+        u1 = np.clip(np.ceil(np.clip(u_hi, -big, big)) + 2, 0, W)
+        v0 = np.clip(np.floor(np.clip(v_lo, -big, big)) - 1, 0, H)
+        v1 = np.clip(np.ceil(np.clip(v_hi, -big, big)) + 2, 0, H)
+        visible = ok.any(1)
+        win[near[visible]] = np.stack([u0, u1, v0, v1], -1).astype(np.int64)[visible]
+        return win
 
     @torch.no_grad()
     def render(self, pose_c2w: np.ndarray) -> dict[str, np.ndarray]:
@@ -235,78 +231,72 @@ class Renderer:
         Returns ``rgb (H, W, 3) uint8``, ``depth (H, W) float32`` z-depth in metres (0 = sky / no hit),
         ``sky (H, W) bool``.
         """
-        # Speed on CPU: each object is tested only on the pixels of its projected bounding sphere; rays are
-        # kept as separate contiguous x / y / z planes; and there are no comparisons, bool masks or
-        # where() in the hot path (each costs 10-70x a float multiply here): a condition "a < b" becomes
-        # the step _step(b - a) = clamp((b - a) * 1e30, 0, 1), and misses are pushed out by adding _BIG.
+        # No comparisons, bool masks or where() in the per-pixel path (each costs 10-70x a float multiply
+        # in torch here): a miss condition "a > 0" adds _miss(a) = clamp(a * 1e30, 0, _MISS).
         H, W = self.height, self.width
         T = self.scene_from_world @ np.asarray(pose_c2w, dtype=np.float64)  # scene-from-camera
-        Rsc = torch.tensor(T[:3, :3], dtype=torch.float64)
-        d = (self.dirs_cam @ Rsc.T).to(torch.float32)  # not normalised: the ray parameter is z-depth
-        dx, dy, dz = (d[:, k].reshape(H, W).contiguous() for k in range(3))
+        R = T[:3, :3]
+        # d = R (xn, yn, 1): not normalised, so the ray parameter is the z-depth
+        dn = [(R[k, 0] * self._xn[None, :] + (R[k, 1] * self._yn + R[k, 2])[:, None]).astype(np.float32)
+              for k in range(3)]  # fmt: skip
+        dx, dy, dz = (torch.from_numpy(c) for c in dn)
         ox, oy, oz = (float(v) for v in T[:3, 3])
-        # 1/d without division by zero: an exactly axis-parallel component becomes +1e-12 (also for the
-        # direction steps below, so that both agree on its sign)
-        sx, sy, sz = (c + 1e-12 * (1.0 - (c.abs() * 1e30).clamp_(0, 1)) for c in (dx, dy, dz))
-        ix, iy, iz = 1.0 / sx, 1.0 / sy, 1.0 / sz
-        dd = self.dd  # |d|^2 is rotation-invariant
-        t_best = torch.full((H, W), _BIG)
-        ids = torch.zeros((H, W))  # 0 = sky, k = primitive k - 1 (float: arithmetic updates)
-        scn = self.scene
-        cam_from_scene = np.linalg.inv(T)
+        # 1/d without division by zero: an exactly axis-parallel component (|d| < 1e-30) becomes +1e-12
+        inv = []
+        for c in dn:
+            s = c.copy()
+            s[np.abs(s) < 1e-30] = 1e-12
+            inv.append(torch.from_numpy(np.reciprocal(s, out=s)))
+        ix, iy, iz = inv
+        dd = self.dd
+        keys = torch.full((H, W), self._sky_key, dtype=torch.int64)  # t (float64 bits) | primitive id
 
         def take(win, t: torch.Tensor, gid: int) -> None:
-            if win is None:
-                tb, ib = t_best, ids
-            else:
-                u0, u1, v0, v1 = win
-                tb, ib = t_best[v0:v1, u0:u1], ids[v0:v1, u0:u1]
-            ib.add_(_step(tb - t) * (gid - ib))
-            tb.copy_(torch.minimum(tb, t))
-
-        def win_of(center: np.ndarray, radius: float):
-            c_cam = cam_from_scene[:3, :3] @ center + cam_from_scene[:3, 3]
-            if self.cull and np.linalg.norm(c_cam) - radius > scn.max_range:
-                return None
-            return self._window(c_cam, radius)
+            kb = keys if win is None else keys[win[2] : win[3], win[0] : win[1]]
+            torch.minimum(kb, t.double().view(torch.int64) | gid, out=kb)
 
         gid = 1
-        if scn.rooms:
-            px, py, pz = (_step(c) for c in (sx, sy, sz))  # 1 where the ray goes towards +axis
-        for lo, hi in self._rooms:  # exit distance of a box that contains the camera
-            tx = ((lo[0] - ox) + px * (hi[0] - lo[0])) * ix
-            ty = ((lo[1] - oy) + py * (hi[1] - lo[1])) * iy
-            tz = ((lo[2] - oz) + pz * (hi[2] - lo[2])) * iz
-            take(None, torch.minimum(torch.minimum(tx, ty), tz), gid)
+        for lo, hi in self._rooms:  # exit distance of a box that contains the camera: per axis the
+            # larger of the two plane distances (the camera lies between them)
+            t = None
+            for inv, o, a, b in ((ix, ox, lo[0], hi[0]), (iy, oy, lo[1], hi[1]), (iz, oz, lo[2], hi[2])):
+                tk = torch.maximum((a - o) * inv, (b - o) * inv)
+                t = tk if t is None else torch.minimum(t, tk)
+            take(None, t, gid)
             gid += 1
-        for (lo, hi), corners in zip(self._boxes, self._box_corners):  # slab test
-            win = self._corner_window(corners, cam_from_scene, scn.max_range)
-            if win is not None:
-                u0, u1, v0, v1 = win
+        wins = self._windows(np.linalg.inv(T))
+        o3 = (ox, oy, oz)
+        shown = np.flatnonzero((wins[:, 0] < wins[:, 1]) & (wins[:, 2] < wins[:, 3]))
+        for j, (u0, u1, v0, v1) in zip(shown.tolist(), wins[shown].tolist()):
+            kind, prm, gid = self._windowed[j]
+            win = (u0, u1, v0, v1)
+            if kind == "box":  # slab test; per axis the entry plane is known from the camera's side
+                lo, hi = prm
                 near, far = None, None
-                for k, (inv, o) in enumerate(((ix, ox), (iy, oy), (iz, oz))):
-                    iv = inv[v0:v1, u0:u1]
-                    t0, t1 = (lo[k] - o) * iv, (hi[k] - o) * iv
-                    n, f = torch.minimum(t0, t1), torch.maximum(t0, t1)
-                    near = n if near is None else torch.maximum(near, n)
+                for k, inv in enumerate((ix, iy, iz)):
+                    iv, o = inv[v0:v1, u0:u1], o3[k]
+                    if o < lo[k]:
+                        n, f = (lo[k] - o) * iv, (hi[k] - o) * iv
+                    elif o > hi[k]:
+                        n, f = (hi[k] - o) * iv, (lo[k] - o) * iv
+                    else:  # inside the slab: entry <= 0 never decides a hit in front of the camera
+                        n, f = None, torch.maximum((lo[k] - o) * iv, (hi[k] - o) * iv)
+                    if n is not None:
+                        near = n if near is None else torch.maximum(near, n)
                     far = f if far is None else torch.minimum(far, f)
+                if near is None:  # the camera is inside a solid box: nothing of it is visible
+                    continue
                 take(win, near + _miss(near - far) + _miss(_EPS - near), gid)
-            gid += 1
-        for c, r in self._spheres:
-            win = win_of(np.asarray(c), r)
-            if win is not None:
-                u0, u1, v0, v1 = win
+            elif kind == "sphere":
+                c, r = prm
                 cx_, cy_, cz_ = ox - c[0], oy - c[1], oz - c[2]
                 b = dx[v0:v1, u0:u1] * cx_ + dy[v0:v1, u0:u1] * cy_ + dz[v0:v1, u0:u1] * cz_
                 a = dd[v0:v1, u0:u1]
                 disc = b * b - a * (cx_ * cx_ + cy_ * cy_ + cz_ * cz_ - r * r)
                 t = (-b - torch.sqrt(disc.clamp(min=0))) / a
                 take(win, t + _miss(-disc) + _miss(_EPS - t), gid)
-            gid += 1
-        for cx_, cy_, r, z0, z1 in self._cyls:  # vertical: side, plus the cap that faces the camera
-            win = win_of(np.array([cx_, cy_, (z0 + z1) / 2]), float(np.hypot(r, (z1 - z0) / 2)))
-            if win is not None:
-                u0, u1, v0, v1 = win
+            else:  # vertical cylinder: side, plus the cap that faces the camera
+                cx_, cy_, r, z0, z1 = prm
                 wx, wy, wz = dx[v0:v1, u0:u1], dy[v0:v1, u0:u1], dz[v0:v1, u0:u1]
                 px_, py_ = ox - cx_, oy - cy_
                 a = (wx * wx + wy * wy).clamp(min=1e-12)
@@ -321,64 +311,79 @@ class Renderer:
                     qx, qy = px_ + tc * wx, py_ + tc * wy
                     t = torch.minimum(t, tc + _miss(_EPS - tc) + _miss(qx * qx + qy * qy - r * r))
                 take(win, t, gid)
-            gid += 1
+        gid = 1 + len(self._rooms) + len(self._windowed)
         for h in self._grounds:  # seen from above
             if oz > h:
                 t = (h - oz) * iz
                 take(None, t + _miss(_EPS - t), gid)
             gid += 1
 
-        t_best = t_best.reshape(-1)
-        hitf = 1.0 - _step(t_best - _BIG / 2)  # 1 where something was hit
-        t_best = t_best * hitf
-        ids = (ids.reshape(-1) * hitf + 0.5).long()
-        o = torch.tensor([ox, oy, oz], dtype=torch.float32)
-        rgb = self._shade(o, d, t_best, ids, hitf)
-        return {
-            "rgb": rgb.reshape(H, W, 3).numpy(),
-            "depth": t_best.reshape(H, W).numpy().astype(np.float32),
-            "sky": (hitf < 0.5).reshape(H, W).numpy(),
-        }
+        ids = keys & _ID_MASK
+        t64 = (keys & ~_ID_MASK).view(torch.float64)
+        hitf = 1.0 - _step(t64.float() - _BIG / 2)  # 1 where something was hit
+        ids = ids * hitf.long()
+        depth = t64.float() * hitf  # exact: the float32 ray parameter survives the widening
+        rgb = self._shade((ox, oy, oz), (dx, dy, dz), depth, ids, hitf)
+        return {"rgb": rgb, "depth": depth.numpy(), "sky": (hitf < 0.5).numpy()}
 
     def _shade(
-        self, o: torch.Tensor, d: torch.Tensor, t: torch.Tensor, ids: torch.Tensor, hitf: torch.Tensor
-    ) -> torch.Tensor:
-        x = o + t[:, None] * d  # hit points in the scene frame (R, 3)
-        props = self._props_t.index_select(1, ids)  # rows: centre 3, half 3, colour 3, 1/cell, type, seed
-        typ = props[10]
-        is_sph = 1.0 - _step((typ - T_SPHERE) ** 2)  # exact small integers: 1 iff typ == T_SPHERE
-        is_cyl = 1.0 - _step((typ - T_CYL) ** 2)
-        is_gnd = 1.0 - _step((typ - T_GROUND) ** 2)
-        rel = [(x[:, k] - props[k]).contiguous() for k in range(3)]
-        q = [(rel[k] / props[3 + k]).abs() for k in range(3)]
-        m = torch.maximum(torch.maximum(q[0], q[1]), q[2])
-        n_box = [1.0 - _step(m - qk) for qk in q]  # 1 on the dominant axis (box faces)
-        side = is_cyl * _step((1 - 1e-3) - q[2])  # cylinder side (not cap)
-        curved = is_sph + side
-        inv_r = 1.0 / props[3]
-        n_cur = [rel[0] * inv_r, rel[1] * inv_r, rel[2] * inv_r * is_sph]
-        n = [n_box[k] + curved * (n_cur[k] - n_box[k]) for k in range(3)]
-        n = [n[0] * (1 - is_gnd), n[1] * (1 - is_gnd), n[2] + is_gnd * (1 - n[2])]
+        self,
+        o: tuple[float, float, float],
+        d: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+        t: torch.Tensor,
+        ids: torch.Tensor,
+        hitf: torch.Tensor,
+    ) -> np.ndarray:
+        """Colour ``(H, W, 3) uint8`` of hit points ``o + t d`` (scene frame) on primitives ``ids`` (0 = sky).
+
+        numpy on contiguous (pixels,) planes: its comparisons are fast, and its per-call overhead low.
+        """
+        H, W = t.shape
+        n = H * W
+        tt = t.numpy().reshape(n)
+        dk = [c.numpy().reshape(n) for c in d]
+        x = [o[k] + tt * dk[k] for k in range(3)]  # hit points (sky: the camera centre; masked below)
+        pr = self.p.table.index_select(1, ids.reshape(n)).numpy()  # (13, n)
+        rel = [x[k] - pr[k] for k in range(3)]
+        q0, q1, q2 = (np.abs(rel[k] * pr[3 + k]) for k in range(3))
+        # planar faces (rooms, boxes, cylinder caps, grounds): the normal is the axis of the largest q
+        a0 = (q0 >= q1) & (q0 >= q2)
+        a1 = (q1 >= q2) & ~a0
+        la = self.p.light_abs
+        planar = la[2] + a0 * np.float32(la[0] - la[2]) + a1 * np.float32(la[1] - la[2])
+        # curved: sphere normal rel / r; cylinder side (not on a cap) (rel_x, rel_y, 0) / r
+        is_sph = pr[6]
+        curved = (is_sph > 0.5) | ((pr[7] > 0.5) & (q2 < 1 - 1e-3))
         L = self.p.light
-        shade = 0.45 + 0.55 * (n[0] * float(L[0]) + n[1] * float(L[1]) + n[2] * float(L[2])).abs()
-        # two-scale solid cell noise, one hash per scale
-        inv, seed = props[9][:, None], props[11].to(torch.int32)
-        h1 = _hash3(torch.floor(x * inv + 0.31).to(torch.int32), seed)
-        h2 = _hash3(torch.floor(x * (inv * 4.0) + 0.17).to(torch.int32), seed + 7)
-        v1 = (h1 & 255).to(torch.float32) * (1 / 255.0)
-        g = (0.45 + 0.55 * v1) * shade
-        el = (d[:, 2] / self.dir_norm).clamp(0, 1)  # sky: vertical gradient by the ray's elevation
-        out = torch.empty((x.shape[0], 3), dtype=torch.uint8)
+        cdot = np.abs(rel[0] * L[0] + rel[1] * L[1] + rel[2] * is_sph * L[2]) * pr[3]
+        shade = 0.45 + 0.55 * (planar + curved * (cdot - planar))
+        # two-scale solid cell noise: fine cells of 1/4 the material's cell size, coarse = fine >> 2
+        f = [np.floor(x[k] * pr[8] + 0.17).astype(np.int32) for k in range(3)]
+        seed = pr[9].astype(np.int32) * np.int32(1640531527)
+        g = _COARSE.take(_cell_index([fk >> 2 for fk in f], seed)) * shade
+        fi = _cell_index(f, seed ^ np.int32(0x5BD1E995))
+        # sky (where no hit; the table's colour is 0 there): vertical gradient by the ray's elevation
+        w = 1.0 - hitf.numpy().reshape(n)
+        e = np.clip(dk[2] / self.dir_norm.numpy().reshape(n), 0, 1) * w
+        sky0, dsky = self.p.sky
+        out = np.empty((3, n), np.float32)
         for k in range(3):
-            chan = ((h2 >> (8 * k)) & 255).to(torch.float32) * (0.3 / 255.0) + 0.7
-            col = props[6 + k] * g * chan
-            sky = float(self.p.sky[0, k]) + el * float(self.p.sky[1, k] - self.p.sky[0, k])
-            out[:, k] = ((sky + hitf * (col - sky)).clamp(0, 1) * 255 + 0.5).to(torch.uint8)
-        return out
+            ok = out[k]
+            np.multiply(pr[10 + k], g, out=ok)
+            ok *= _FINE[k].take(fi)
+            ok += sky0[k] * w
+            ok += dsky[k] * e
+        out *= 255
+        out += 0.5
+        rgb = np.clip(out, 0, 255, out=out).astype(np.uint8)
+        return np.ascontiguousarray(rgb.T).reshape(H, W, 3)
 
 
-# the 12 edges of a box whose corners are ordered x-major, then y, then z (index = 4 ix + 2 iy + iz)
-_EDGES = np.array([(i, i | bit) for i in range(8) for bit in (1, 2, 4) if not i & bit])
+def _cell_index(q: list[np.ndarray], seed: np.ndarray) -> np.ndarray:
+    """Noise-table index of integer lattice cells ``q`` (3 planes, int32) of materials ``seed`` (int32;
+    wrapping arithmetic)."""
+    h = (q[0] * _PRIMES[0]) ^ (q[1] * _PRIMES[1]) ^ (q[2] * _PRIMES[2]) ^ seed
+    return (h ^ (h >> 16)) & (_TABLE - 1)
 
 
 def _step(x: torch.Tensor) -> torch.Tensor:
@@ -388,5 +393,6 @@ def _step(x: torch.Tensor) -> torch.Tensor:
 
 def _miss(x: torch.Tensor) -> torch.Tensor:
     """``_MISS`` where ``x > 0`` (a miss condition), else 0. ``_MISS`` dwarfs any ray parameter (even the
-    ±1e12 of rays parallel to a plane), so a candidate with a miss is never nearer than ``_BIG``."""
+    ±1e12 of rays parallel to a plane), so a candidate with a miss is never nearer than ``_BIG``, and
+    every candidate key is positive."""
     return (x * 1e30).clamp(0, _MISS)

@@ -198,3 +198,51 @@ def test_pinhole_from_M_refuses_far_principal_point():
     K, R = pinhole_from_M(M_STD, 1024, 768)  # same aspect ratio
     assert np.allclose(K, [[886.81, 0, 511.5], [0, 886.81, 383.5], [0, 0, 1]], atol=0.01)
     assert np.allclose(R, np.eye(3))
+
+
+def _split_csv(path, rows):
+    lines = ["scene_name,camera_name,frame_id,included_in_public_release,exclude_reason,split_partition_name"]
+    lines += [",".join(map(str, r)) for r in rows]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_hypersim_official_split(tmp_path):
+    from amb3r.errors import InputError
+    from data_prep.hypersim import main
+
+    raw = tmp_path / "raw"
+    _write_scene(raw, "ai_037_002", M_TILT)  # cam_00, cam_01 with frames 0-2
+    _write_scene(raw, "ai_055_001", M_STD, cams=1, frames=2)
+    _camera_csv(raw / "params.csv", {"ai_037_002": M_TILT, "ai_055_001": M_STD})
+    _split_csv(
+        raw / "metadata_images_split_scene_v1.csv",  # found at src/ without split_csv=
+        [
+            ("ai_037_002", "cam_00", 0, "True", "", "train"),
+            ("ai_037_002", "cam_00", 1, "False", "images_dont_exist", "train"),
+            ("ai_037_002", "cam_00", 2, "True", "", "train"),
+            ("ai_037_002", "cam_01", 0, "True", "", "val"),
+            ("ai_037_002", "cam_01", 1, "True", "", "val"),  # cam_01 frame 2 is not listed
+            ("ai_055_001", "cam_00", 0, "True", "", "test"),
+            ("ai_055_001", "cam_00", 1, "True", "", "test"),
+        ],
+    )
+    args = [f"src={raw}", f"camera_params={raw / 'params.csv'}", "workers=1", "image_format=png"]
+    s = main(args + [f"out={tmp_path / 'train'}", "split=train"])
+    assert s["frames_written"] == 2 and s["split"]["partition"] == "train"
+    # skipped by the split: 1 excluded, 2 in val, 1 unlisted, 2 in test
+    assert s["split"]["frames_skipped"] == 6
+    assert s["split"]["by_reason"]["excluded (images_dont_exist)"] == 1
+    assert s["split"]["by_reason"]["in split val"] == 2 and s["split"]["by_reason"]["in split test"] == 2
+    assert s["split"]["by_reason"]["not listed in the split CSV"] == 1
+    (c,) = _chunks(tmp_path / "train").values()
+    assert c.meta["scene"] == "ai_037_002_cam_00" and c.meta["frame_ids"] == ["frame.0000", "frame.0002"]
+    v = main(args + [f"out={tmp_path / 'val'}", "split=val"])
+    assert v["frames_written"] == 2 and set(_chunks(tmp_path / "val")) == {"ai_037_002_cam_01"}
+    # no split given: every partition, still without the excluded and unlisted frames
+    a = main(args + [f"out={tmp_path / 'all'}"])
+    assert a["frames_written"] == 6 and a["split"]["frames_skipped"] == 2
+    with pytest.raises(InputError, match="split"):
+        main(args + [f"out={tmp_path / 'bad'}", "split=training"])
+    (raw / "metadata_images_split_scene_v1.csv").unlink()
+    with pytest.raises(InputError, match="split_csv"):
+        main(args + [f"out={tmp_path / 'none'}", "split=test"])

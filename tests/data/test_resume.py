@@ -97,3 +97,44 @@ def test_recreated_loader_continues_the_epochs(shards):
     iter(dm.train_dataloader())
     iter(dm.train_dataloader())  # e.g. reload_dataloaders_every_n_epochs=1
     assert dm.train_set.epoch == 1 and dm.state_dict()["next_epoch"] == 2
+
+
+@pytest.mark.parametrize("workers", [0, 2])
+def test_skipping_into_an_epoch_gives_the_rest_of_it(shards, workers):
+    from amb3r.data import EpochLoader, ShardTrainingSet, Source
+
+    # random frame counts and buckets, so that the replay must also repeat the per-batch draws
+    ds = ShardTrainingSet([Source("syn", path=str(shards))], samples_per_epoch=7, views=(2, 3),
+                          resolutions=[(28, 28), (42, 28)], shuffle_buffer=4, seed=5, rank=0,
+                          world_size=1)  # fmt: skip
+
+    def run(skip: int) -> list:
+        loader = EpochLoader(ds, start_epoch=1, skip_batches=skip, num_workers=workers)
+        return [(b["key"][0], tuple(b["images"].shape), b["frame_ids"][0]) for b in loader]
+
+    full = run(0)
+    assert len(full) == 7 and len({k for k, *_ in full}) > 3
+    for skip in (1, 4):
+        assert run(skip) == full[skip:]
+
+
+def test_resume_mid_epoch_continues_inside_the_epoch(shards, tmp_path):
+    full = _KeyRecorder()
+    _trainer(tmp_path / "full", 2).fit(full, datamodule=_dm(shards))
+    assert len(full.seen[0]) == 4
+
+    cut = tmp_path / "cut"
+    trainer = L.Trainer(default_root_dir=cut, max_steps=2, accelerator="cpu", logger=False,
+                        enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
+                        callbacks=[L.pytorch.callbacks.ModelCheckpoint(dirpath=cut / "ckpt",
+                                                                       every_n_train_steps=2)])  # fmt: skip
+    first = _KeyRecorder()
+    trainer.fit(first, datamodule=_dm(shards))  # 2 of epoch 0's 4 batches
+    assert first.seen == {0: full.seen[0][:2]}
+    (ckpt,) = (cut / "ckpt").glob("*.ckpt")
+    state = torch.load(ckpt, weights_only=False)["ShardDataModule"]
+    assert state["epoch_in_progress"] == 0 and state["batches_done"] == 2
+
+    resumed = _KeyRecorder()
+    _trainer(tmp_path / "resumed", 2).fit(resumed, datamodule=_dm(shards), ckpt_path=ckpt)
+    assert resumed.seen == {0: full.seen[0][2:], 1: full.seen[1]}

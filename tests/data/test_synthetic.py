@@ -206,10 +206,12 @@ def test_axis_parallel_rays_hit():
         assert (v["depth"] > 0).all() and not v["sky"].any()
 
 
-@pytest.mark.parametrize("trajectory", ["walk", "orbit", "drive"])
-def test_culling_changes_nothing(trajectory):
+@pytest.mark.parametrize(
+    "trajectory,scene", [("walk", "indoor"), ("orbit", "object"), ("drive", "driving"), ("walk", "outdoor")]
+)
+def test_culling_changes_nothing(trajectory, scene):
     # the per-object pixel windows are an optimisation only: the same image as testing every pixel
-    spec = build_sequence(trajectory, 6, seed=11, width=48, height=36)
+    spec = build_sequence(trajectory, 6, seed=11, width=48, height=36, scene=scene)
     fast, slow = Renderer(spec.scene, spec.K, 48, 36), Renderer(spec.scene, spec.K, 48, 36, cull=False)
     for pose in spec.poses[::2]:
         a, b = fast.render(pose), slow.render(pose)
@@ -217,3 +219,21 @@ def test_culling_changes_nothing(trajectory):
         near = b["depth"] < spec.scene.max_range - 20
         assert np.array_equal(a["depth"][near], b["depth"][near])
         assert np.array_equal(a["rgb"][near], b["rgb"][near])
+
+
+@pytest.mark.parametrize(
+    "trajectory,scene", [("walk", "indoor"), ("orbit", "object"), ("drive", "driving"), ("walk", "outdoor")]
+)
+def test_depth_matches_the_previous_renderer(trajectory, scene):
+    # the culled, keyed renderer against the previous one (an independent implementation of the same ray
+    # casting, kept in _render_v1): the same depth and the same sky, up to float32 rounding
+    from data_prep.synthetic._render_v1 import Renderer as RendererV1
+
+    spec = build_sequence(trajectory, 12, seed=7, width=56, height=42, scene=scene)
+    new, old = Renderer(spec.scene, spec.K, 56, 42), RendererV1(spec.scene, spec.K, 56, 42)
+    for pose in spec.poses[::3]:
+        a, b = new.render(pose), old.render(pose)
+        near = (b["depth"] < spec.scene.max_range - 20) & (a["depth"] < spec.scene.max_range - 20)
+        assert near.mean() > 0.3
+        assert np.array_equal(a["sky"][near], b["sky"][near])
+        assert np.allclose(a["depth"][near], b["depth"][near], rtol=1e-5, atol=1e-6)

@@ -4,9 +4,19 @@
 - :mod:`amb3r.data.views`: chunk -> training sample (pose-distance view sampling, crops, normalised GT).
 - :mod:`amb3r.data.stream`: streaming, shuffling, rank/worker split, weighted mixing, bucketed batches.
 - :mod:`amb3r.data.datamodule`: :class:`ShardDataModule` for Lightning (``conf/data/*.yaml``).
+
+``ShardDataModule`` is imported on first use: Lightning takes seconds to import, and the converters and
+the synthetic generator (which import :mod:`amb3r.data.shards`) do not need it.
 """
 
-from .datamodule import ShardDataModule  # noqa: F401
 from .shards import STATS, Chunk, RawChunk, ShardWriter, build_index, iter_shard, read_index, write_job  # noqa: F401
 from .stream import EpochLoader, ShardTrainingSet, Source  # noqa: F401
 from .views import PAPER_RESOLUTIONS, SampleConfig, build_sample, sample_views  # noqa: F401
+
+
+def __getattr__(name: str):
+    if name == "ShardDataModule":
+        from .datamodule import ShardDataModule
+
+        return ShardDataModule
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

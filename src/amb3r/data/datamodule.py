@@ -62,6 +62,7 @@ class ShardDataModule(L.LightningDataModule):
         self.val_set: ShardTrainingSet | None = None
         self._train_loader: EpochLoader | None = None
         self._start_epoch = 0  # set by load_state_dict when resuming
+        self._skip_batches = 0  # batches of _start_epoch already trained on (mid-epoch resume)
 
     def _sources(self, items: list[dict]) -> list[Source]:
         return [Source(**dict(s)) for s in items]
@@ -93,11 +94,14 @@ class ShardDataModule(L.LightningDataModule):
                 sample=vs,
             )
 
-    def _loader(self, ds: ShardTrainingSet, fixed_epoch: bool, start_epoch: int = 0) -> EpochLoader:
+    def _loader(
+        self, ds: ShardTrainingSet, fixed_epoch: bool, start_epoch: int = 0, skip_batches: int = 0
+    ) -> EpochLoader:
         c = self.cfg
         loader = EpochLoader(
             ds,
             start_epoch=start_epoch,
+            skip_batches=skip_batches,
             num_workers=c["num_workers"],
             pin_memory=c["pin_memory"],
             persistent_workers=False,
@@ -110,21 +114,43 @@ class ShardDataModule(L.LightningDataModule):
         if self.train_set is None:
             self.setup("fit")
         # a re-created loader (reload_dataloaders_every_n_epochs) continues where the last one stopped
-        start = self._train_loader._next_epoch if self._train_loader is not None else self._start_epoch
-        self._train_loader = self._loader(self.train_set, False, start)
+        if self._train_loader is not None:
+            start, skip = self._train_loader._next_epoch, 0
+        else:
+            start, skip = self._start_epoch, self._skip_batches
+        self._train_loader = self._loader(self.train_set, False, start, skip)
+        self._skip_batches = 0
         return self._train_loader
+
+    def _epoch_progress(self) -> tuple[int, float] | None:
+        """(training batches of the current epoch that have run, batches in the epoch) from Lightning's
+        loops (the epoch may be shortened by ``limit_train_batches``), or None outside a trainer."""
+        trainer = getattr(self, "trainer", None)
+        try:
+            done = int(trainer.fit_loop.epoch_loop.batch_progress.current.processed)
+            total = trainer.num_training_batches
+        except (AttributeError, TypeError):
+            return None
+        return done, float(total) if total is not None else float("inf")
 
     def state_dict(self) -> dict[str, Any]:
         """What defines the training order from here on: the next epoch the loader starts (its shard
-        permutations, shuffle buffers and view draws are all seeded by ``(seed, epoch)``) and the seed.
-        Lightning stores this in checkpoints and restores it before calling :meth:`train_dataloader`.
-
-        A checkpoint taken mid-epoch resumes at the next epoch (the stream cannot skip into an epoch)."""
+        permutations, shuffle buffers and view draws are all seeded by ``(seed, epoch)``), the seed, and
+        for a checkpoint taken mid-epoch the epoch in progress and how many of its batches this rank has
+        trained on. Lightning stores this in checkpoints and restores it before calling
+        :meth:`train_dataloader`; a mid-epoch resume then replays the epoch's draws without building
+        the consumed batches (same samples, same order as an uninterrupted run)."""
         nxt = self._train_loader._next_epoch if self._train_loader is not None else self._start_epoch
-        return {"next_epoch": int(nxt), "seed": int(self.cfg["seed"])}
+        state = {"next_epoch": int(nxt), "seed": int(self.cfg["seed"])}
+        progress = self._epoch_progress() if self._train_loader is not None else None
+        if progress is not None and self.train_set is not None:
+            done, total = progress
+            if 0 < done < min(total, self.train_set.batches_per_rank()):
+                state.update(epoch_in_progress=int(nxt) - 1, batches_done=done)
+        return state
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        """Resume the epoch counter (see :meth:`state_dict`)."""
+        """Resume the data order (see :meth:`state_dict`)."""
         if "next_epoch" not in state_dict:
             log.warning("datamodule state has no 'next_epoch' (older checkpoint); data order restarts at 0")
             return
@@ -134,9 +160,14 @@ class ShardDataModule(L.LightningDataModule):
                 self.cfg["seed"],
                 state_dict["seed"],
             )
-        self._start_epoch = int(state_dict["next_epoch"])
+        self._start_epoch, self._skip_batches = int(state_dict["next_epoch"]), 0
+        if "epoch_in_progress" in state_dict:
+            self._start_epoch = int(state_dict["epoch_in_progress"])
+            self._skip_batches = int(state_dict["batches_done"])
         if self._train_loader is not None:
             self._train_loader._next_epoch = self._start_epoch
+            self._train_loader._skip = self._skip_batches
+            self._skip_batches = 0
 
     def val_dataloader(self):
         if self.train_set is None:

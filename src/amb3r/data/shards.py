@@ -21,6 +21,7 @@ import logging
 import os
 import tarfile
 import time
+from collections import OrderedDict
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -31,7 +32,7 @@ import cv2
 import numpy as np
 
 from amb3r.errors import DataError, InputError
-from amb3r.io.depth import TUM_DEPTH_FACTOR, decode_depth_png, encode_depth_png
+from amb3r.io.depth import TUM_DEPTH_FACTOR, depth_to_png16
 from amb3r.io.images import decode_image, encode_image
 
 log = logging.getLogger(__name__)
@@ -39,6 +40,23 @@ log = logging.getLogger(__name__)
 FORMAT_VERSION = "amb3r-chunk/1"
 SCENE_TYPES = ("indoor", "object", "driving", "outdoor")
 INDEX_NAME = "index.json"
+
+# zlib level 1, run-length matching and one fixed row filter (SUB): ~2x faster to write than level 1
+# with adaptive filters, files ~1.2-2x larger; lossless either way, and any PNG reader decodes them
+_FAST_PNG = [
+    cv2.IMWRITE_PNG_COMPRESSION, 1,
+    cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE,
+    cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB,
+]  # fmt: skip
+
+
+def encode_png_fast(img: np.ndarray) -> bytes:
+    """Lossless PNG bytes of ``img``: ``(H, W)`` uint8/uint16 or ``(H, W, 3)`` uint8 in **BGR** order
+    (OpenCV's), written for speed (see ``_FAST_PNG``)."""
+    ok, buf = cv2.imencode(".png", img, _FAST_PNG)
+    if not ok:
+        raise DataError(f"could not encode a {img.dtype} {img.shape} image as PNG")
+    return buf.tobytes()
 
 
 @dataclass
@@ -119,24 +137,37 @@ def encode_chunk(
         "has_mask": chunk.mask is not None,
         **chunk.extra,
     }
-    files = {f"{key}.json": json.dumps(meta).encode()}
+    files = {f"{key}.json": b""}  # first member (readers find the metadata before the frames); set below
+    mask_in_depth = chunk.mask is not None
     for i in range(S):
-        files[f"{key}.{i:04d}.rgb.{image_format}"] = encode_image(
-            chunk.rgb[i], "." + image_format, jpeg_quality
-        )
+        if image_format == "png":
+            rgb = np.asarray(chunk.rgb[i])
+            if rgb.dtype != np.uint8 or rgb.ndim != 3:
+                msg = f"chunk {key} frame {i}: RGB must be (H, W, 3) uint8, not {rgb.dtype}{rgb.shape}"
+                raise InputError(msg)
+            files[f"{key}.{i:04d}.rgb.png"] = encode_png_fast(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        else:
+            files[f"{key}.{i:04d}.rgb.{image_format}"] = encode_image(
+                chunk.rgb[i], "." + image_format, jpeg_quality
+            )
         if depth_format == "png16":
-            files[f"{key}.{i:04d}.depth.png"] = encode_depth_png(chunk.depth[i], depth_scale)
+            stored = depth_to_png16(chunk.depth[i], depth_scale)
+            files[f"{key}.{i:04d}.depth.png"] = encode_png_fast(stored)
         elif depth_format == "npy16":
             buf = io.BytesIO()
             d = np.asarray(chunk.depth[i], dtype=np.float32)
-            np.save(buf, np.where(np.isfinite(d) & (d > 0), d, 0).astype(np.float16), allow_pickle=False)
+            stored = np.where(np.isfinite(d) & (d > 0), d, 0).astype(np.float16)
+            np.save(buf, stored, allow_pickle=False)
             files[f"{key}.{i:04d}.depth.npy"] = buf.getvalue()
         else:
             raise InputError(f"depth_format must be png16 or npy16, got {depth_format!r}")
         if chunk.mask is not None:
-            files[f"{key}.{i:04d}.mask.png"] = encode_image(
-                np.asarray(chunk.mask[i]).astype(np.uint8) * 255, ".png"
-            )
+            mask = np.asarray(chunk.mask[i], dtype=bool)
+            files[f"{key}.{i:04d}.mask.png"] = encode_png_fast(mask.astype(np.uint8) * 255)
+            # the stored depth is already 0 wherever the mask is (e.g. synthetic sky): readers may skip it
+            mask_in_depth = mask_in_depth and not bool((~mask & (stored > 0)).any())
+    meta["mask_in_depth"] = mask_in_depth
+    files[f"{key}.json"] = json.dumps(meta).encode()
     return files
 
 
@@ -176,7 +207,12 @@ class RawChunk:
     def depth(self, i: int) -> np.ndarray:
         """Frame ``i``'s ``(H, W)`` float32 depth in metres (0 = invalid)."""
         if self.meta["depth_format"] == "png16":
-            return decode_depth_png(self.files[f"{i:04d}.depth.png"], self.meta["depth_scale"])
+            data = self.files[f"{i:04d}.depth.png"]
+            q = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+            if q is None or q.ndim != 2 or q.dtype != np.uint16:
+                raise DataError(f"{self.source}: sample {self.key} frame {i:04d}: depth is not a 16-bit PNG")
+            # = amb3r.io.depth.png16_to_depth (q as float32 / scale), in one pass
+            return np.divide(q, np.float32(self.meta["depth_scale"]), dtype=np.float32)
         return np.load(io.BytesIO(self.files[f"{i:04d}.depth.npy"]), allow_pickle=False).astype(np.float32)
 
     def mask(self, i: int) -> np.ndarray | None:
@@ -211,6 +247,7 @@ class RawChunk:
             "depth_scale",
             "metric",
             "has_mask",
+            "mask_in_depth",
         }
         return Chunk(
             m["dataset"],
@@ -432,16 +469,20 @@ STATS = ReadStats()
 
 
 class _ShardMembers(Mapping):
-    """Member bytes of one sample of a local shard, read on access (``suffix -> (offset, size)``): a sample
-    holds up to 64 frames, of which a training sample decodes ~8, so the others are never read."""
+    """Member bytes of one sample of a local shard, read on access: a sample holds up to 64 frames, of
+    which a training sample decodes ~8, so the others are never read. ``lookup`` maps a member suffix to
+    its row in ``offsets`` / ``sizes`` (data offset and size in the tar)."""
 
-    def __init__(self, path: str, spans: dict[str, tuple[int, int]], eager: dict[str, bytes]):
-        self.path, self.spans, self.eager = path, spans, eager
+    def __init__(
+        self, path: str, lookup: dict[str, int], offsets: list[int], sizes: list[int], eager: dict[str, bytes]
+    ):
+        self.path, self.lookup, self.offsets, self.sizes, self.eager = path, lookup, offsets, sizes, eager
 
     def __getitem__(self, suffix: str) -> bytes:
         if suffix in self.eager:
             return self.eager[suffix]
-        off, size = self.spans[suffix]
+        j = self.lookup[suffix]
+        off, size = self.offsets[j], self.sizes[j]
         with open(self.path, "rb") as f:
             f.seek(off)
             data = f.read(size)
@@ -450,13 +491,53 @@ class _ShardMembers(Mapping):
         return data
 
     def __iter__(self) -> Iterator[str]:
-        return iter(self.spans)
+        return iter(self.lookup)
 
     def __len__(self) -> int:
-        return len(self.spans)
+        return len(self.lookup)
 
     def __contains__(self, suffix: object) -> bool:
-        return suffix in self.spans
+        return suffix in self.lookup
+
+
+@dataclass
+class _ShardIndex:
+    """The member table of one local shard, as scanned from its tar headers: per sample ``(key, lookup,
+    offsets, sizes)``, and the error that ended the scan (truncation), if any."""
+
+    samples: list
+    error: BaseException | None
+    members: int
+
+
+# Per process: local shards' member tables keyed by (path, size, mtime), so that each pass of an epoch
+# does not parse every tar header again. Bounded by the number of members held (LRU).
+_INDEX_CACHE: OrderedDict[tuple, _ShardIndex] = OrderedDict()
+INDEX_CACHE_MAX_MEMBERS = 4_000_000
+_LAYOUTS: dict[tuple, dict[str, int]] = {}  # suffix tuple -> lookup, shared by samples of one layout
+
+
+def _lookup_for(suffixes: tuple) -> dict[str, int]:
+    lk = _LAYOUTS.get(suffixes)
+    if lk is None:
+        lk = {sfx: j for j, sfx in enumerate(suffixes)}
+        if len(_LAYOUTS) < 4096:
+            _LAYOUTS[suffixes] = lk
+    return lk
+
+
+def clear_index_cache() -> None:
+    """Forget all cached shard member tables (they are also dropped when a shard's size or mtime changes)."""
+    _INDEX_CACHE.clear()
+    _LAYOUTS.clear()
+
+
+def _cache_index(key: tuple, index: _ShardIndex) -> None:
+    _INDEX_CACHE[key] = index
+    total = sum(v.members for v in _INDEX_CACHE.values())
+    while total > INDEX_CACHE_MAX_MEMBERS and len(_INDEX_CACHE) > 1:
+        _, old = _INDEX_CACHE.popitem(last=False)
+        total -= old.members
 
 
 def _is_local(url: str) -> bool:
@@ -515,42 +596,75 @@ def _stream_groups(url: str) -> Iterator[tuple[str, dict[str, bytes]]]:
 def _local_groups(path: str) -> Iterator[tuple[str, _ShardMembers]]:
     """Like :func:`_stream_groups` for a local tar, but reading only headers (and the small ``.json``);
     a member whose data runs past the end of the file, or a missing end-of-archive marker, is truncation:
-    the samples before it come out, then ``tarfile.ReadError`` is raised."""
-    file_size = os.path.getsize(path)
-    spans: dict[str, tuple[int, int]] = {}
+    the samples before it come out, then ``tarfile.ReadError`` is raised. The member table is cached per
+    process (:data:`_INDEX_CACHE`), so later passes only read the ``.json`` members and the frames used."""
+    st = os.stat(path)
+    ck = (path, st.st_size, st.st_mtime_ns)
+    index = _INDEX_CACHE.get(ck)
+    if index is None:
+        yield from _scan_local(path, st.st_size, ck)
+        return
+    _INDEX_CACHE.move_to_end(ck)
+    with open(path, "rb") as f:
+        for key, lookup, offsets, sizes in index.samples:
+            yield key, _ShardMembers(path, lookup, offsets, sizes, _read_json(f, lookup, offsets, sizes))
+    if index.error is not None:  # a fresh exception each time (re-raising one object grows its traceback)
+        raise type(index.error)(*index.error.args)
+
+
+def _scan_local(path: str, file_size: int, cache_key: tuple) -> Iterator[tuple[str, _ShardMembers]]:
+    samples: list = []
+    members = 0
+    names: list[str] = []
+    offsets: list[int] = []
+    sizes: list[int] = []
     key = None
-    with open(path, "rb") as f, tarfile.open(fileobj=f, mode="r:") as tar:
-        end = 0
-        while True:
-            member = tar.next()
-            if member is None:
-                break
-            end = member.offset_data + member.size
-            if end > file_size:
-                raise tarfile.ReadError(f"member {member.name} runs past the end of the file (truncated)")
-            if not member.isfile():
-                continue
-            k, _, suffix = os.path.basename(member.name).partition(".")
-            if k != key and key is not None:
-                yield key, _ShardMembers(path, spans, _read_json(f, spans))
-                spans = {}
-            key = k
-            spans[suffix] = (member.offset_data, member.size)
-        # a complete archive ends with two zero blocks after the last member's (512-padded) data
-        if file_size < -(-end // 512) * 512 + 1024:
-            raise tarfile.ReadError("no end-of-archive marker (truncated)")
-    if key is not None:
-        with open(path, "rb") as f:
-            yield key, _ShardMembers(path, spans, _read_json(f, spans))
+
+    def close_sample(f):
+        lookup = _lookup_for(tuple(names))
+        samples.append((key, lookup, offsets, sizes))
+        return key, _ShardMembers(path, lookup, offsets, sizes, _read_json(f, lookup, offsets, sizes))
+
+    try:
+        with open(path, "rb") as f, tarfile.open(fileobj=f, mode="r:") as tar:
+            end = 0
+            while True:
+                member = tar.next()
+                if member is None:
+                    break
+                end = member.offset_data + member.size
+                if end > file_size:
+                    raise tarfile.ReadError(f"member {member.name} runs past the end of the file (truncated)")
+                if not member.isfile():
+                    continue
+                k, _, suffix = os.path.basename(member.name).partition(".")
+                if k != key and key is not None:
+                    yield close_sample(f)
+                    names, offsets, sizes = [], [], []
+                key = k
+                names.append(suffix)
+                offsets.append(member.offset_data)
+                sizes.append(member.size)
+                members += 1
+            # a complete archive ends with two zero blocks after the last member's (512-padded) data
+            if file_size < -(-end // 512) * 512 + 1024:
+                raise tarfile.ReadError("no end-of-archive marker (truncated)")
+        if key is not None:
+            with open(path, "rb") as f:
+                yield close_sample(f)
+    except (tarfile.TarError, EOFError, ValueError) as exc:  # deterministic for this file content: cached
+        _cache_index(cache_key, _ShardIndex(samples, exc, members))
+        raise
+    _cache_index(cache_key, _ShardIndex(samples, None, members))
 
 
-def _read_json(f, spans: dict[str, tuple[int, int]]) -> dict[str, bytes]:
-    if "json" not in spans:
+def _read_json(f, lookup: dict[str, int], offsets: list[int], sizes: list[int]) -> dict[str, bytes]:
+    j = lookup.get("json")
+    if j is None:
         return {}
-    off, size = spans["json"]
     pos = f.tell()
-    f.seek(off)
-    data = f.read(size)
+    f.seek(offsets[j])
+    data = f.read(sizes[j])
     f.seek(pos)
     return {"json": data}
 

@@ -182,9 +182,11 @@ class ShardTrainingSet(IterableDataset):
         self.max_retries = max_retries
         self.epoch = 0
         self.skipped = 0
+        self.skip_batches = 0  # batches of this rank's epoch already consumed (mid-epoch resume)
 
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = int(epoch)
+    def set_epoch(self, epoch: int, skip_batches: int = 0) -> None:
+        """Iterate epoch ``epoch`` next, without its first ``skip_batches`` batches on this rank."""
+        self.epoch, self.skip_batches = int(epoch), int(skip_batches)
 
     def batches_per_rank(self) -> int:
         _, world = distributed_info(self._rank, self._world)
@@ -194,15 +196,27 @@ class ShardTrainingSet(IterableDataset):
         return self.batches_per_rank()
 
     def __iter__(self) -> Iterator[dict]:
+        # read the epoch and skip now (not when the generator first runs): the loader resets the skip
+        return self._iterate(self.epoch, self.skip_batches)
+
+    def _iterate(self, epoch: int, skip_batches: int) -> Iterator[dict]:
         rank, world = distributed_info(self._rank, self._world)
         info = get_worker_info()
         worker, n_workers = (info.id, info.num_workers) if info else (0, 1)
-        consumer, n_consumers = rank * n_workers + worker, world * n_workers
         total = self.batches_per_rank()
+        skip_batches = min(skip_batches, total)
+        # The DataLoader takes batches from its workers in turn, starting with worker 0, so batch i of an
+        # epoch comes from worker i mod n. Resuming at batch `skip_batches`, worker w therefore plays the
+        # part (stream, draws) of the original worker (w + skip_batches) mod n, and skips the batches that
+        # part had made.
+        worker = (worker + skip_batches) % n_workers
+        consumer, n_consumers = rank * n_workers + worker, world * n_workers
         mine = total // n_workers + (1 if worker < total % n_workers else 0)
-        mix = MixedStream(self.sources, consumer, n_consumers, self.seed, self.epoch, self.shuffle_buffer)
-        rng = np.random.default_rng([self.seed, self.epoch, consumer, 99])
-        for _ in range(mine):
+        skip = len(range(worker, skip_batches, n_workers))
+        mix = MixedStream(self.sources, consumer, n_consumers, self.seed, epoch, self.shuffle_buffer)
+        rng = np.random.default_rng([self.seed, epoch, consumer, 99])
+        for b in range(mine):
+            dry = b < skip  # replayed (same draws, same retries) but not built nor yielded
             n_views = int(rng.integers(self.views[0], self.views[1] + 1))
             size = self.resolutions[int(rng.integers(len(self.resolutions)))]
             batch = []
@@ -210,8 +224,9 @@ class ShardTrainingSet(IterableDataset):
                 k, chunk = mix.next()
                 for _attempt in range(self.max_retries):
                     try:
-                        s = build_sample(chunk, n_views, size, rng, self.sample_cfg)
-                        s["source"] = self.sources[k].name
+                        s = build_sample(chunk, n_views, size, rng, self.sample_cfg, dry=dry)
+                        if not dry:
+                            s["source"] = self.sources[k].name
                         batch.append(s)
                         break
                     except (DataError, ValueError, KeyError, OSError) as exc:
@@ -219,6 +234,8 @@ class ShardTrainingSet(IterableDataset):
                         self.skipped += 1
                         log.warning("skipping sample %s: %s", chunk.key, exc)
                         k, chunk = mix.next()
+            if dry:
+                continue
             out = collate(batch)
             # per-worker counters of what was skipped so far (workers cannot share a counter)
             out["data_stats"] = {
@@ -232,16 +249,22 @@ class ShardTrainingSet(IterableDataset):
 
 class EpochLoader(DataLoader):
     """A DataLoader that advances its dataset's epoch every time it is iterated (new shuffles each epoch,
-    workers included, without a callback)."""
+    workers included, without a callback). ``skip_batches``: the first iteration (epoch ``start_epoch``)
+    leaves out that many batches of this rank, exactly those an earlier run of the epoch consumed."""
 
-    def __init__(self, dataset: ShardTrainingSet, start_epoch: int = 0, **kw):
+    def __init__(self, dataset: ShardTrainingSet, start_epoch: int = 0, skip_batches: int = 0, **kw):
         super().__init__(dataset, batch_size=None, **kw)
         self._next_epoch = start_epoch
+        self._skip = int(skip_batches)
 
     def __iter__(self):
-        self.dataset.set_epoch(self._next_epoch)
+        self.dataset.set_epoch(self._next_epoch, self._skip)
         self._next_epoch += 1
-        return super().__iter__()
+        try:
+            return super().__iter__()  # workers get a copy of the dataset, skip included
+        finally:
+            self._skip = 0
+            self.dataset.skip_batches = 0
 
 
 def shard_folder_sources(root: str | Path) -> list[Source]:

@@ -54,14 +54,10 @@ def resize(
     return rgb, depth, mask, K
 
 
-def crop_resize_to(
-    rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray | None, K: np.ndarray, width: int, height: int
-):
-    """DUSt3R-style crop/resize to exactly ``width x height`` (reference loader, steps 4a, c, d):
-
-    a. the largest window centred on the principal point; c. rescale by the smallest factor that makes
-    both sides at least the target; d. centre-crop to the target. Intrinsics follow exactly.
-    """
+def centre_crop(rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray | None, K: np.ndarray):
+    """Reference step 4a: the largest window centred on the principal point (RGB first brought to the
+    depth map's resolution). Raises :class:`DataError` when the principal point is within 1/5 of a side
+    from the border."""
     h, w = depth.shape
     if rgb.shape[:2] != (h, w):  # reference: RGB is brought to the depth map's resolution first
         rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA if rgb.shape[1] > w else cv2.INTER_LINEAR)
@@ -72,7 +68,14 @@ def crop_resize_to(
         raise DataError(f"principal point ({cx:.1f}, {cy:.1f}) too close to the border of a {w}x{h} image")
     left, top = int(np.ceil(cx + 0.5 - half_w - 1e-6)), int(np.ceil(cy + 0.5 - half_h - 1e-6))
     right, bottom = int(np.floor(cx + 0.5 + half_w + 1e-6)), int(np.floor(cy + 0.5 + half_h + 1e-6))
-    rgb, depth, mask, K = crop(rgb, depth, mask, K, left, top, right - left, bottom - top)
+    return crop(rgb, depth, mask, K, left, top, right - left, bottom - top)
+
+
+def rescale_crop(
+    rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray | None, K: np.ndarray, width: int, height: int
+):
+    """Reference steps 4c-d: rescale by the smallest factor that makes both sides at least the target,
+    then centre-crop to exactly ``width x height``."""
     h, w = depth.shape
     s = max(width / w, height / h) + 1e-8
     nw, nh = max(int(np.floor(w * s)), width), max(int(np.floor(h * s)), height)
@@ -80,6 +83,72 @@ def crop_resize_to(
         rgb, depth, mask, K = resize(rgb, depth, mask, K, nw, nh)
     left, top = (nw - width) // 2, (nh - height) // 2
     return crop(rgb, depth, mask, K, left, top, width, height)
+
+
+def crop_resize_to(
+    rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray | None, K: np.ndarray, width: int, height: int
+):
+    """DUSt3R-style crop/resize to exactly ``width x height`` (reference loader, steps 4a, c, d):
+
+    a. the largest window centred on the principal point; c. rescale by the smallest factor that makes
+    both sides at least the target; d. centre-crop to the target. Intrinsics follow exactly.
+    """
+    return rescale_crop(*centre_crop(rgb, depth, mask, K), width, height)
+
+
+# camera-new-from-camera-old of a clockwise quarter turn of the image: x' = -y, y' = x, z' = z
+ROT_CW = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rotate_to_landscape(rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray | None, K: np.ndarray):
+    """Turn a frame clockwise by 90° (``np.rot90(k=-1)``): an ``H x W`` image becomes ``W x H``.
+
+    The new pixel ``(u', v') = (H - 1 - v, u)`` sees the same ray in a camera turned about its optical
+    axis, ``x_new = ROT_CW x_old``: ``fx' = fy, fy' = fx, cx' = H - 1 - cy, cy' = cx``, and a
+    camera-to-world pose becomes ``pose @ [[ROT_CW.T, 0], [0, 1]]``. Depth values are unchanged.
+    Returns the rotated rgb, depth, mask and K.
+    """
+    if abs(K[0, 1]) > 1e-9 or abs(K[1, 0]) > 1e-9:
+        raise DataError(f"cannot turn a frame whose intrinsics have skew (K = {K.tolist()})")
+    h = depth.shape[0]
+
+    def rot(a: np.ndarray | None) -> np.ndarray | None:
+        return None if a is None else np.ascontiguousarray(np.rot90(a, k=-1))
+
+    K2 = K.copy()
+    K2[0, 0], K2[1, 1] = K[1, 1], K[0, 0]
+    K2[0, 2], K2[1, 2] = h - 1 - K[1, 2], K[0, 2]
+    return rot(rgb), rot(depth), rot(mask), K2
+
+
+def fit_to_bucket(
+    rgb: np.ndarray,
+    depth: np.ndarray,
+    mask: np.ndarray | None,
+    K: np.ndarray,
+    width: int,
+    height: int,
+    rng: np.random.Generator | None = None,
+):
+    """The reference's crop/resize with its orientation rule (training.md §2.3 steps 4 and 8), to exactly
+    ``width x height`` for a landscape target (``width > height``):
+
+    after the centred crop, a portrait crop (H > 1.1 W) is fitted to the portrait target ``height x width``
+    and then turned to landscape (:func:`rotate_to_landscape`); a nearly square crop (0.9 < H/W < 1.1) is
+    treated so with probability 0.5 (``rng``; never without one). Square and portrait targets are fitted
+    without turning. Returns rgb, depth, mask, K and ``rotated`` (bool): when True the caller must
+    right-multiply the frame's camera-to-world rotation by ``ROT_CW.T``.
+    """
+    rgb, depth, mask, K = centre_crop(rgb, depth, mask, K)
+    h, w = depth.shape
+    turn = False
+    if width > height:
+        aspect = h / w
+        turn = aspect > 1.1 or (0.9 < aspect < 1.1 and rng is not None and rng.random() < 0.5)
+    if not turn:
+        return (*rescale_crop(rgb, depth, mask, K, width, height), False)
+    rgb, depth, mask, K = rescale_crop(rgb, depth, mask, K, height, width)
+    return (*rotate_to_landscape(rgb, depth, mask, K), True)
 
 
 def color_jitter(

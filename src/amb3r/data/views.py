@@ -10,22 +10,31 @@ import torch
 from amb3r.errors import DataError
 
 from .shards import RawChunk
-from .transforms import color_jitter, crop_resize_to, depth_to_world_points, normalize_gt
+from .transforms import (
+    ROT_CW,
+    color_jitter,
+    crop_resize_to,
+    depth_to_world_points,
+    fit_to_bucket,
+    normalize_gt,
+)
 
 # the reference's six training resolutions (W, H): width 518, all sides multiples of 14
 PAPER_RESOLUTIONS = ((518, 392), (518, 336), (518, 294), (518, 266), (518, 210), (518, 154))
 
 
-def scene_pose_distances(poses: np.ndarray) -> np.ndarray:
+def scene_pose_distances(poses: np.ndarray, row: int | None = None) -> np.ndarray:
     """Reference ranking distance ``(S, S)``: rotation angle [deg] / 180 + ‖c_i − c_j‖ with camera centres
-    divided by their mean norm (training.md §2.3 step 1). ``poses (S, 4, 4)`` camera-to-world."""
+    divided by their mean norm (training.md §2.3 step 1). ``poses (S, 4, 4)`` camera-to-world. With
+    ``row``, only that frame's distances to all frames, ``(1, S)`` (what view sampling needs)."""
     from amb3r.geometry.pose_distance import pose_distance_matrix
 
     p = torch.tensor(np.asarray(poses, dtype=np.float64)[:, :3, :4])
     norm = p[:, :, 3].norm(dim=-1).mean()
     if float(norm) > 1e-9:
         p[:, :, 3] = p[:, :, 3] / norm
-    return pose_distance_matrix(p, p, lambda_t=1.0).numpy()
+    q = p if row is None else p[row : row + 1]
+    return pose_distance_matrix(q, p, lambda_t=1.0).numpy()
 
 
 def sample_views(
@@ -40,8 +49,7 @@ def sample_views(
     ref = int(rng.choice(ok))
     if n_views == 1:
         return [ref]
-    D = scene_pose_distances(poses[ok])
-    row = D[int(np.flatnonzero(ok == ref)[0])]
+    row = scene_pose_distances(poses[ok], int(np.flatnonzero(ok == ref)[0]))[0]
     order = ok[np.argsort(row, kind="stable")]
     dist = np.sort(row, kind="stable")
     cand = [int(i) for i, dd in zip(order, dist) if i != ref and dd >= min_distance][:k_nearest]
@@ -63,6 +71,9 @@ class SampleConfig:
     jitter: tuple = (0.5, 0.5, 0.5, 0.1)  # brightness, contrast, saturation, hue
     grayscale_p: float = 0.0
     min_valid_fraction: float = 0.01  # the reference frame needs this fraction of valid depth
+    # reference step 8: portrait frames (and nearly square ones with p 0.5) are fitted to the portrait
+    # bucket and turned to landscape, with K and the pose updated exactly
+    rotate_portrait: bool = True
 
 
 def build_sample(
@@ -71,8 +82,13 @@ def build_sample(
     size: tuple[int, int],
     rng: np.random.Generator,
     cfg: SampleConfig | None = None,
-) -> dict:
+    dry: bool = False,
+) -> dict | None:
     """A training sample of ``n_views`` frames at ``size = (W, H)``.
+
+    ``dry``: do everything that draws from ``rng`` or can fail (decode, crop, jitter, the validity check)
+    but not the ground truth and tensors, and return None: replaying a stream (mid-epoch resume) keeps
+    ``rng`` and the retries exactly as in the original run.
 
     Returns tensors ``images (S, 3, H, W)`` in [0, 1]; normalised GT in frame 0's camera: ``depth (S, H, W)``,
     ``world_points (S, H, W, 3)``, ``extrinsics (S, 3, 4)``, ``pose (S, 4, 4)``; ``valid_mask (S, H, W)``,
@@ -82,20 +98,26 @@ def build_sample(
     cfg = cfg or SampleConfig()
     W, H = size
     idx = sample_views(chunk.poses, n_views, rng, cfg.k_nearest, cfg.min_pose_distance)
-    imgs, depths, Ks = [], [], []
+    imgs, depths, Ks, rotated = [], [], [], []
     for i in idx:
-        rgb, depth, mask = chunk.rgb(i), chunk.depth(i), chunk.mask(i)
+        rgb, depth = chunk.rgb(i), chunk.depth(i)
+        # a mask already applied to the stored depth (the writer checked) need not be decoded
+        mask = None if chunk.meta.get("mask_in_depth") else chunk.mask(i)
         # the decoders return fresh float32 arrays: clean them in place (no per-frame copies)
         depth = np.asarray(depth, dtype=np.float32)
         if not depth.flags.writeable:
             depth = depth.copy()
-        invalid = ~(np.isfinite(depth) & (depth > 0))
+        if chunk.meta.get("depth_format") != "png16":  # 16-bit PNG depth decodes to finite values >= 0
+            depth[~(np.isfinite(depth) & (depth > 0))] = 0
         if mask is not None:
-            invalid |= ~mask
-        depth[invalid] = 0
+            depth[~mask] = 0
         if cfg.depth_percentile is not None and (depth > 0).any():
             depth[depth > np.percentile(depth[depth > 0], cfg.depth_percentile)] = 0
-        rgb, depth, _, K = crop_resize_to(rgb, depth, None, chunk.intrinsics[i], W, H)
+        if cfg.rotate_portrait:
+            rgb, depth, _, K, turned = fit_to_bucket(rgb, depth, None, chunk.intrinsics[i], W, H, rng)
+        else:
+            (rgb, depth, _, K), turned = crop_resize_to(rgb, depth, None, chunk.intrinsics[i], W, H), False
+        rotated.append(turned)
         if cfg.jitter_p > 0 or cfg.grayscale_p > 0:
             b, c, s, h = cfg.jitter
             rgb = color_jitter(rgb, rng, b, c, s, h, cfg.jitter_p, cfg.grayscale_p)
@@ -106,10 +128,16 @@ def build_sample(
     valid = depth > 0
     if valid[0].float().mean() < cfg.min_valid_fraction:
         raise DataError(f"{chunk.key}: reference frame {idx[0]} has too little valid depth")
+    if dry:
+        return None
     K = torch.from_numpy(np.stack(Ks))
     # points straight into frame 0's camera (float64 4x4 products, float32 points): exact enough and no
     # large world coordinates in float32 (driving scenes are hundreds of metres from their origin)
-    pose_w = torch.from_numpy(chunk.poses[idx])
+    poses = chunk.poses[idx].copy()
+    for j, turned in enumerate(rotated):  # a frame turned to landscape: its camera turned about z
+        if turned:
+            poses[j, :3, :3] = poses[j, :3, :3] @ ROT_CW.T
+    pose_w = torch.from_numpy(poses)
     pose = torch.linalg.inv(pose_w[0]) @ pose_w  # camera-to-camera-0
     pose[0] = torch.eye(4, dtype=pose.dtype)  # exactly (lets normalize_gt skip re-expressing the points)
     pts = depth_to_world_points(depth, K, pose)
