@@ -37,3 +37,5 @@ sample:
   # the released configuration uses no colour augmentation; 0.9 / 0.05 switch the reference's jitter on
   jitter_p: 0.0
   grayscale_p: 0.0
+  # portrait frames are turned to landscape (intrinsics and pose updated exactly), as the reference
+  rotate_portrait: true

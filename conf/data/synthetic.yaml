@@ -28,3 +28,5 @@ sample:
   depth_percentile: null
   jitter_p: 0.0
   grayscale_p: 0.0
+  # portrait frames are turned to landscape (intrinsics and pose updated exactly), as the reference
+  rotate_portrait: true
