@@ -18,6 +18,7 @@ resolution: ${oc.select:model.resolution,[518,392]}
 device: auto                 # auto | cpu | cuda[:i]
 autocast: true               # bf16 autocast on CUDA, as the reference
 progress: true
+threads: ${oc.select:model.threads,null}  # torch CPU threads for the run (null: torch's default)
 spill: false                 # keep point maps on disk instead of RAM (very large collections)
 
 keyframe_threshold: 0.2              # eta_d
@@ -39,6 +40,13 @@ min_keyframes_per_cluster: 4
 max_keyframes_per_cluster: 8
 max_coarse_registration_iters: 5
 max_global_refinement_iters: 1
+# bounded cost per image (docs/sfm.md, "Bounded cost"); the reference's behaviour in brackets
+incremental_kf_clusters: true        # new keyframes join / split one sub-cluster [false: re-partition all]
+remap_max_subclusters: 10            # a left-over frame tries its nearest sub-clusters [null: all of them]
+# disjoint scenes [the reference builds one map]: images left over are mapped on their own as further
+# components (OUT/sparse/1, sparse/2, ...), never fused into the main map; 1 = one map only
+max_components: 10
+min_component_images: 3              # confident registered images a left-over map needs to count
 # constants the reference hard-codes
 descriptor_chunk: 128                # images per encoder call
 cluster_runs: 50                     # clustering runs (best score kept) ...

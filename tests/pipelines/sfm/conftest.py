@@ -5,17 +5,32 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
 CONF = Path(__file__).resolve().parents[3] / "conf"
+# The ROE solver grid: the truncated ROE (the reference's, kept on) costs O(candidates x grid cells) and on
+# the oracle's exact data every cell is a candidate, so the default 64 x 64 grid makes each alignment take
+# ~1 s; 16 x 16 keeps the same code path at 1/256 of the cost (results are exact either way).
+FAST = ("align_resolution=16",)
 
 
 def compose_sfm(*overrides: str):
     """The recipe config as the CLI composes it (outside a Hydra run: pass ``out=``)."""
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose(config_name="recipe/sfm", overrides=["progress=false", *overrides])
+        return compose(config_name="recipe/sfm", overrides=["progress=false", *FAST, *overrides])
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """The SfM's tensors are tiny (a window of 16x12 images): intra-op threads only add synchronisation,
+    which on 2 shared cores costs several times the work itself."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="session")

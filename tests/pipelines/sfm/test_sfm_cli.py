@@ -33,7 +33,8 @@ def _refused(proc: subprocess.CompletedProcess, *words: str) -> None:
 def test_cli_writes_colmap_ply_summary(make_sequence, tmp_path):
     scene = make_sequence("unordered", 24, 16, 12, seed=1)
     out = tmp_path / "run"
-    proc = _cli(f"input={scene}", "model=oracle", f"gt={scene / 'gt_sparse'}", f"hydra.run.dir={out}")
+    proc = _cli(f"input={scene}", "model=oracle", f"gt={scene / 'gt_sparse'}", f"hydra.run.dir={out}",
+                "align_resolution=16")  # a cheap ROE grid, as conftest.FAST
     assert proc.returncode == 0, proc.stderr[-2000:]
     for name in ("cameras", "images", "points3D"):
         assert (out / "sparse" / "0" / f"{name}.bin").is_file()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 
 import numpy as np
+import pytest
 import torch
 
 from amb3r.models.oracle import OracleModel
@@ -46,7 +47,7 @@ class OverlapOracle:
 
 
 def _pipeline(model, images, x, **cfg):
-    c = SfMConfig(cluster_runs=10, **cfg)
+    c = SfMConfig(cluster_runs=10, align_resolution=16, **cfg)  # (conftest.FAST)
     clusters = cluster_images(x, c.min_cluster_size, c.max_cluster_size, c.cluster_runs,
                               c.cluster_patience, 0)
     return StructureFromMotion(model, c, images, x).run(clusters)
@@ -84,3 +85,17 @@ def test_mapping_is_deterministic_by_seed():
     assert runs[0].clusters == runs[1].clusters and runs[0].keyframes == runs[1].keyframes
     for i in range(len(poses)):
         assert torch.equal(runs[0].memory.pose(i), runs[1].memory.pose(i))
+
+
+@pytest.mark.parametrize("incremental", [True, False])
+def test_incremental_and_reference_keyframe_partitions_both_recover_the_cameras(incremental):
+    images, depth, poses, k = _render(48, 4)
+    ks = np.repeat(k[None], len(poses), 0)
+    x = whiten_descriptors(geometric_descriptors(depth, poses, ks))
+    result = _pipeline(OracleModel(depth, poses, ks), images, x, incremental_kf_clusters=incremental)
+    assert all(s == REGISTERED for s in result.status)
+    assert len(result.keyframes) > SfMConfig().max_mapping_frames, "the keyframes were split"
+    est = np.stack([result.memory.pose(i).numpy() for i in range(len(poses))])
+    for i in range(1, len(poses)):  # scale-free: relative rotations equal the ground truth's
+        rel_est, rel_gt = est[0, :3, :3].T @ est[i, :3, :3], poses[0, :3, :3].T @ poses[i, :3, :3]
+        assert np.allclose(rel_est, rel_gt, atol=1e-4)

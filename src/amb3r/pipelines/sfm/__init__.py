@@ -2,8 +2,9 @@
 
 ``config`` (settings), ``clustering`` (descriptor whitening, blocked feature similarities, FPS clustering,
 keyframe sub-clusters), ``descriptors`` (encoder / oracle descriptors), ``memory`` (per-frame state from
-the VO's pieces), ``mapping`` (coarse registration, global mapping), ``outputs`` (COLMAP, PLY, JSON),
-``recipe`` (the CLI's one function).
+the VO's pieces), ``mapping`` (coarse registration, global mapping), ``components`` (the main map, then
+left-over images as further components), ``adapter`` (two-stage models such as AMB3R, with the in-model
+early exit), ``outputs`` (COLMAP, PLY, JSON), ``recipe`` (the CLI's one function).
 """
 
 from amb3r.pipelines.sfm.config import SfMConfig

@@ -36,6 +36,10 @@ class SfMConfig:
     max_keyframes_per_cluster: int = 8
     max_coarse_registration_iters: int = 5
     max_global_refinement_iters: int = 1
+    incremental_kf_clusters: bool = True  # False: re-partition all keyframes on every addition (reference)
+    remap_max_subclusters: int | None = 10  # left-over frames: nearest sub-clusters (None: all, reference)
+    max_components: int = 10  # maps in all: the main one + left-over images mapped on their own (1: off)
+    min_component_images: int = 3  # confident images a left-over map needs to be a component
     # constants the reference hard-codes (reference/sfm.md section 2, "Hard-coded")
     descriptor_chunk: int = 128
     cluster_runs: int = 50
@@ -77,6 +81,10 @@ class SfMConfig:
             (self.max_kf_per_refinement >= 2, "max_kf_per_refinement must be >= 2"),
             (self.max_coarse_registration_iters >= 1, "max_coarse_registration_iters must be >= 1"),
             (self.max_global_refinement_iters >= 0, "max_global_refinement_iters must be >= 0"),
+            (self.max_components >= 1 and self.min_component_images >= 2,
+             "max_components must be >= 1 and min_component_images >= 2"),
+            (self.remap_max_subclusters is None or self.remap_max_subclusters >= 1,
+             "remap_max_subclusters must be >= 1 or null"),
             (self.cluster_runs >= 1 and self.kf_cluster_runs >= 1, "cluster runs must be >= 1"),
             (self.whitening in ("zca", "none", "auto"), "whitening must be zca|none|auto"),
             (self.descriptor_chunk >= 1 and self.feature_block >= 1, "chunk sizes must be >= 1"),

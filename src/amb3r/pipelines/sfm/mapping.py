@@ -17,7 +17,14 @@ Deviations from the released code, each for a reason (docs/sfm.md lists them):
 - frames left after the last registration round are re-mapped (the reference leaves them unprocessed);
 - a keyframe with no neighbour within ``max_kf_search_distance`` is refined with its nearest other
   keyframe (the reference maps it with itself);
-- frames whose prediction is non-finite are never fused (status ``unregistered``).
+- frames whose prediction is non-finite are never fused (status ``unregistered``);
+- keyframe sub-clusters are maintained incrementally (``incremental_kf_clusters``; the reference
+  re-partitions all keyframes on every addition), and a left-over frame is re-mapped against its nearest
+  ``remap_max_subclusters`` sub-clusters (the reference: all of them).
+
+Bounded cost per image (docs/sfm.md, "Bounded cost"): the candidate ranking keeps its table of set
+distances across steps, the keyframe selection only sees keyframes near the candidates, the non-keyframe
+refinement finds neighbours with k-d trees — each gives exactly the reference's values.
 """
 
 from __future__ import annotations
@@ -45,6 +52,7 @@ __all__ = ["Prediction", "SfMResult", "StructureFromMotion", "REGISTERED", "LOW_
 log = logging.getLogger(__name__)
 
 REGISTERED, LOW_CONFIDENCE, UNREGISTERED = "registered", "low_confidence", "unregistered"
+_SENTINEL = 10.0  # benchmark_conf0 of anchor keyframes: they never trigger a run (reference/sfm.md 1.2)
 
 
 @dataclass
@@ -88,6 +96,80 @@ class SfMResult:
     attempts: dict[int, int]
     num_calls: int
     stage_seconds: dict[str, float] = field(default_factory=dict)
+    num_early_exits: int = 0  # of the calls, those the model ended before its back-end
+
+
+class _BallSearch:
+    """Frames whose camera centre is within ``r / lambda_t`` of a query pose's (a superset of those within
+    pose distance ``r``), from a k-d tree over ``poses (N, 4, 4)`` camera-to-world."""
+
+    def __init__(self, poses: torch.Tensor, lambda_t: float) -> None:
+        from scipy.spatial import cKDTree
+
+        self.n, self.lambda_t = len(poses), lambda_t
+        self.tree = cKDTree(poses[:, :3, 3].numpy()) if lambda_t > 0 else None
+
+    def within(self, queries: torch.Tensor, r: float) -> np.ndarray:
+        """Sorted positions (``(M,)`` int64) near any of ``queries (Q, 4, 4)``."""
+        if self.tree is None:
+            return np.arange(self.n)
+        hits = self.tree.query_ball_point(queries[:, :3, 3].numpy(), r / self.lambda_t * (1 + 1e-9) + 1e-12)
+        return np.unique(np.concatenate([np.asarray(h, dtype=np.int64) for h in hits]))
+
+
+class _SetDistanceTable:
+    """Mean feature distances between image clusters (rows) and keyframe sub-clusters (columns), kept
+    across registration steps.
+
+    The reference recomputes the whole ``R x G`` table of set means at every step; here a step computes
+    only the rows of clusters it has not seen (new or changed membership) and the columns of changed
+    sub-clusters, and gathers the rest — ``O(R G)`` copies plus ``O((dR G + R dG) C)`` products. Rows and
+    columns are keyed by their member sets (the mean of unit descriptors is order-free), so the values are
+    exactly those of a full recomputation.
+    """
+
+    def __init__(self, x: torch.Tensor) -> None:
+        self.x = x
+        self.rows: dict[frozenset[int], int] = {}
+        self.cols: dict[frozenset[int], int] = {}
+        self.row_cent = x.new_zeros(0, x.shape[1])
+        self.mat = x.new_zeros(0, 0)
+
+    @staticmethod
+    def _dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        return ((1.0 - a @ b.T) * 0.5).clamp(0.0, 1.0)
+
+    def query(self, sets: list[list[int]], groups: list[list[int]], group_cent: torch.Tensor) -> torch.Tensor:
+        """``(len(sets), len(groups))`` mean feature distances; ``group_cent (G, C)`` the groups' mean
+        descriptors."""
+        rkeys = [frozenset(s) for s in sets]
+        ckeys = [frozenset(g) for g in groups]
+        r_old = torch.tensor([self.rows.get(k, -1) for k in rkeys], dtype=torch.long)
+        c_old = torch.tensor([self.cols.get(k, -1) for k in ckeys], dtype=torch.long)
+        if self.mat.shape[0] == 0 or self.mat.shape[1] == 0:
+            r_old[:] = -1
+            c_old[:] = -1
+        new_r = torch.nonzero(r_old < 0).flatten()
+        new_c = torch.nonzero(c_old < 0).flatten()
+        if len(new_r) == len(rkeys):
+            cent = torch.stack([self.x[list(s)].mean(0) for s in sets])
+            mat = self._dist(cent, group_cent)
+        else:
+            cent = self.row_cent[r_old.clamp_min(0)]
+            if len(new_r):
+                cent[new_r] = torch.stack([self.x[list(sets[i])].mean(0) for i in new_r.tolist()])
+            if len(new_c) == len(ckeys):
+                mat = self._dist(cent, group_cent)
+            else:
+                mat = self.mat[r_old.clamp_min(0)][:, c_old.clamp_min(0)]
+                if len(new_r):
+                    mat[new_r] = self._dist(cent[new_r], group_cent)
+                if len(new_c):
+                    mat[:, new_c] = self._dist(cent, group_cent[new_c])
+        self.rows = {k: i for i, k in enumerate(rkeys)}
+        self.cols = {k: j for j, k in enumerate(ckeys)}
+        self.row_cent, self.mat = cent, mat
+        return mat
 
 
 class StructureFromMotion:
@@ -121,20 +203,35 @@ class StructureFromMotion:
         self.status = [UNREGISTERED] * len(images)
         self.attempts: dict[int, int] = {}
         self.num_calls = 0
+        self.num_early_exits = 0  # calls the model ended before its back-end (benchmark_conf0)
+        self._n_done = 0  # frames whose status is not UNREGISTERED (progress)
         self._kf_centroids: torch.Tensor | None = None
+        self._kf_set: set[int] = set()
+        self._partitioned = False  # the keyframes have been split into sub-clusters (section 6.4)
         self._centroids: dict[tuple[int, ...], torch.Tensor] = {}
+        self._ranking = _SetDistanceTable(self.x)
 
     # ------------------------------------------------------------------------------ model calls
     @torch.no_grad()
-    def predict(self, frames: list[int]) -> Prediction:
-        """Run the model on ``frames`` (the first one is the call's coordinate reference)."""
+    def predict(self, frames: list[int], benchmark_conf0: list[float] | None = None) -> Prediction | None:
+        """Run the model on ``frames`` (the first one is the call's coordinate reference).
+
+        ``benchmark_conf0`` (per frame, the sentinel 10 for anchors) goes to a model that takes it
+        (``accepts_benchmark_conf0``, e.g. :class:`~amb3r.pipelines.sfm.adapter.SfMFrontBack`), which may
+        then return ``None`` before its back-end (the reference's early exit): so does this method."""
         imgs = torch.from_numpy(np.ascontiguousarray(self.images[frames])).to(self.device)
         imgs = imgs.permute(0, 3, 1, 2).float().div(127.5).sub(1.0)[None]
         fidx = torch.as_tensor(self.frame_ids[frames], dtype=torch.long)[None]
+        extra = {}
+        if benchmark_conf0 is not None and getattr(self.model, "accepts_benchmark_conf0", False):
+            extra["benchmark_conf0"] = torch.tensor(benchmark_conf0, dtype=torch.float32)
         with torch.autocast(self.device.type, dtype=torch.bfloat16,
                             enabled=self.autocast and self.device.type == "cuda"):
-            pred = self.model(imgs, frame_idx=fidx, keyframes=None)
+            pred = self.model(imgs, frame_idx=fidx, keyframes=None, **extra)
         self.num_calls += 1
+        if pred is None:
+            self.num_early_exits += 1
+            return None
         n, h, w = len(frames), self.images.shape[1], self.images.shape[2]
         validate_prediction(pred, 1, n, h, w)
         ok = finite_frames(pred)[0].cpu()
@@ -176,39 +273,97 @@ class StructureFromMotion:
         return done
 
     # -------------------------------------------------------------------------------- keyframes
-    def _recluster_keyframes(self) -> None:
-        kf = self.memory.kf_idx
-        d = pose_distances(self.memory.poses(kf), lambda_t=self.cfg.lambda_t).numpy()
+    def _partition_keyframes(self, new: list[int]) -> None:
+        """Keep ``kf_clusters`` a partition of ``kf_idx`` after ``new`` keyframes were appended (6.4).
+
+        Until the split rule first fires (more than ``max_mapping_frames`` keyframes, or two farther than
+        ``max_pose_distance_per_kf_cluster``) the keyframes form one sub-cluster; then they are partitioned
+        from scratch (6.4.1). From there on, with ``incremental_kf_clusters`` (default), each new keyframe
+        joins the sub-cluster with the nearest medoid among those it is within the diameter of (one with
+        room preferred); a sub-cluster that overflows is re-partitioned on its own, and a keyframe that
+        fits nowhere starts a singleton — ``O(K)`` per new keyframe instead of the reference's
+        ``O(K^2)``-per-run re-partition of all ``K`` keyframes, which ``incremental_kf_clusters: false``
+        restores.
+        """
         cfg = self.cfg
-        wide = len(kf) > 1 and d.max() > cfg.max_pose_distance_per_kf_cluster
-        if len(kf) > cfg.max_mapping_frames or wide:
-            parts = cluster_keyframes(d, cfg.min_keyframes_per_cluster, cfg.max_keyframes_per_cluster,
-                                      cfg.max_pose_distance_per_kf_cluster, cfg.kf_cluster_runs,
-                                      cfg.kf_cluster_refine_passes, cfg.kf_cluster_isolation_penalty,
-                                      self.seed)
-            self.memory.kf_clusters = [[kf[p] for p in part] for part in parts]
+        kf = self.memory.kf_idx
+        self._kf_set = set(kf)
+        if self._partitioned and cfg.incremental_kf_clusters:
+            for f in new:
+                self._assign_keyframe(f)
         else:
-            self.memory.kf_clusters = [list(kf)]
+            wide = False
+            if len(kf) > 1 and len(kf) <= cfg.max_mapping_frames:
+                d = pose_distances(self.memory.poses(kf), lambda_t=cfg.lambda_t)
+                wide = bool(d.max() > cfg.max_pose_distance_per_kf_cluster)
+            if len(kf) > cfg.max_mapping_frames or wide:
+                self.memory.kf_clusters = self._cluster_keyframes(kf)
+                self._partitioned = True
+            else:
+                self.memory.kf_clusters = [list(kf)]
         self._kf_centroids = torch.stack([self._centroid(c) for c in self.memory.kf_clusters])
 
+    def _cluster_keyframes(self, frames: list[int]) -> list[list[int]]:
+        cfg = self.cfg
+        d = pose_distances(self.memory.poses(frames), lambda_t=cfg.lambda_t).numpy()
+        parts = cluster_keyframes(d, cfg.min_keyframes_per_cluster, cfg.max_keyframes_per_cluster,
+                                  cfg.max_pose_distance_per_kf_cluster, cfg.kf_cluster_runs,
+                                  cfg.kf_cluster_refine_passes, cfg.kf_cluster_isolation_penalty, self.seed)
+        return [[frames[p] for p in part] for part in parts]
+
+    def _assign_keyframe(self, f: int) -> None:
+        """Put keyframe ``f`` into the sub-cluster partition (see :meth:`_partition_keyframes`)."""
+        cfg = self.cfg
+        clusters = self.memory.kf_clusters
+        sizes = np.array([len(c) for c in clusters])
+        flat = [g for c in clusters for g in c]
+        d = pose_distances(self.memory.poses([f]), self.memory.poses(flat), cfg.lambda_t)[0].numpy()
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        fits = np.maximum.reduceat(d, starts) <= cfg.max_pose_distance_per_kf_cluster
+        if not fits.any():
+            clusters.append([f])
+            return
+        to_medoid = d[starts]  # sub-clusters list their medoid first
+        room = fits & (sizes < cfg.max_keyframes_per_cluster)
+        j = int(np.argmin(np.where(room if room.any() else fits, to_medoid, np.inf)))
+        members = clusters[j] + [f]
+        if len(members) <= cfg.max_keyframes_per_cluster:
+            dm = pose_distances(self.memory.poses(members), lambda_t=cfg.lambda_t).numpy()
+            m = int(np.argmin(dm.mean(1)))
+            clusters[j] = [members[m]] + [g for i, g in enumerate(members) if i != m]
+        else:
+            parts = self._cluster_keyframes(members)
+            clusters[j] = parts[0]
+            clusters.extend(parts[1:])
+
     def update_keyframes(self, frames: list[int]) -> None:
-        """Offer ``frames`` to the global keyframe list (section 6.4); re-partition when it grows."""
+        """Offer ``frames`` to the global keyframe list (section 6.4) and update the sub-clusters.
+
+        The iterative selection only involves the existing keyframes within ``keyframe_threshold`` of a
+        candidate (a farther keyframe can never block one), so only those enter the distance matrix:
+        ``O(K)`` per candidate instead of the ``(K + n)^2`` matrix, same result.
+        """
         kf = self.memory.kf_idx
-        known = set(kf)
-        cand = [f for f in dict.fromkeys(frames) if f not in known and self.memory.mapped(f)]
+        cand = [f for f in dict.fromkeys(frames) if f not in self._kf_set and self.memory.mapped(f)]
         if not cand:
             return
-        idx = kf + cand
+        near: list[int] = []
+        if kf:
+            d = pose_distances(self.memory.poses(cand), self.memory.poses(kf), self.cfg.lambda_t)
+            hit = (d <= self.cfg.keyframe_threshold).any(0)
+            hit[0] = True  # at least one existing keyframe, so that the selection does not re-seed
+            near = [kf[i] for i in torch.nonzero(hit).flatten().tolist()]
+        idx = near + cand
         dist = pose_distances(self.memory.poses(idx), lambda_t=self.cfg.lambda_t)
         conf = torch.tensor([self.memory.mean_weight(f) for f in idx], dtype=torch.float64)
         is_kf = torch.zeros(len(idx), dtype=torch.bool)
-        is_kf[:len(kf)] = True
+        is_kf[:len(near)] = True
         mask = select_keyframes(dist, conf, is_kf, torch.ones(len(idx), dtype=torch.bool),
                                 self.cfg.keyframe_threshold, self.cfg.keyframe_conf_tolerance)
-        new = [idx[j] for j in range(len(kf), len(idx)) if bool(mask[j])]
+        new = [idx[j] for j in range(len(near), len(idx)) if bool(mask[j])]
         if new:
             self.memory.kf_idx = kf + new
-            self._recluster_keyframes()
+            self._partition_keyframes(new)
 
     # --------------------------------------------------------------------------- distances
     def _set_distance_to_kf(self, sets: list[list[int]]) -> torch.Tensor:
@@ -216,6 +371,11 @@ class StructureFromMotion:
         assert self._kf_centroids is not None
         c = torch.stack([self._centroid(s) for s in sets])
         return ((1.0 - c @ self._kf_centroids.T) * 0.5).clamp(0.0, 1.0)
+
+    def _ranking_distances(self, remaining: list[list[int]]) -> torch.Tensor:
+        """:meth:`_set_distance_to_kf` of every remaining cluster, from the table kept across steps."""
+        assert self._kf_centroids is not None
+        return self._ranking.query(remaining, self.memory.kf_clusters, self._kf_centroids)
 
     def _centroid(self, frames: list[int]) -> torch.Tensor:
         """Mean descriptor of a frame set, cached (the ranking asks for every remaining cluster at every
@@ -235,9 +395,13 @@ class StructureFromMotion:
         small = torch.topk(d, k, dim=-1, largest=False).values.mean(-1)
         return self.cfg.affinity_alpha * small + (1 - self.cfg.affinity_alpha) * d.mean(-1)
 
+    def _set_status(self, f: int, status: str) -> None:
+        self._n_done += int(status != UNREGISTERED) - int(self.status[f] != UNREGISTERED)
+        self.status[f] = status
+
     def _tick(self, stage: str) -> None:
         if self.progress is not None:
-            self.progress(sum(s != UNREGISTERED for s in self.status), stage)
+            self.progress(self._n_done, stage)
 
     # ---------------------------------------------------------------------- initialisation
     def choose_seed(self, clusters: list[list[int]]) -> tuple[int, list[list[int]]]:
@@ -321,14 +485,14 @@ class StructureFromMotion:
         for j, f in enumerate(frames):
             if bool(ref.ok[j]):
                 self.memory.write(f, pts[j], w[j], poses[j], count=int(count[j]))
-                self.status[f] = REGISTERED
+                self._set_status(f, REGISTERED)
         dist = pose_distances(poses, lambda_t=self.cfg.lambda_t)
         is_kf = torch.zeros(len(frames), dtype=torch.bool)
         is_kf[0] = True
         mask = select_keyframes(dist, w.flatten(1).mean(1).double(), is_kf, ref.ok.clone(),
                                 self.cfg.keyframe_threshold, self.cfg.keyframe_conf_tolerance)
         self.memory.kf_idx = [r] + [frames[j] for j in range(1, len(frames)) if bool(mask[j])]
-        self._recluster_keyframes()
+        self._partition_keyframes(list(self.memory.kf_idx))
         self._tick("init")
 
     # -------------------------------------------------------------------- coarse registration
@@ -347,10 +511,14 @@ class StructureFromMotion:
                 break
             for f in todo:
                 self.attempts[f] = self.attempts.get(f, 0) + 1
-            pred = self.predict(group + todo)
             ng = len(group)
+            rec = None
             if n_map > 0 and best:  # the front-end early exit: nothing to gain over the recorded mappings
                 rec = [best[f].conf0 if f in best else -math.inf for f in todo]
+            pred = self.predict(group + todo, None if rec is None else [_SENTINEL] * ng + rec)
+            if pred is None:  # the model's own early exit
+                continue
+            if rec is not None:  # a model without the in-model exit: the same test after the full call
                 gain = [float(pred.conf0[ng + j]) > rec[j] - cfg.early_exit_margin for j in range(len(todo))]
                 if not any(gain):
                     continue
@@ -367,7 +535,7 @@ class StructureFromMotion:
                 if now:
                     self._fuse(al, now)
                     for f in now:
-                        self.status[f] = REGISTERED
+                        self._set_status(f, REGISTERED)
                     merged.extend(now)
                     self.update_keyframes(now)
             for j, f in enumerate(todo):
@@ -384,7 +552,7 @@ class StructureFromMotion:
         while remaining:
             early = registered[0] < 0.1 * n_initial
             k_c = cfg.k_candidate_clusters * (2 if early else 1)
-            score = self._affinity_distance(self._set_distance_to_kf(remaining))
+            score = self._affinity_distance(self._ranking_distances(remaining))
             order = torch.argsort(score, stable=True)[:k_c].tolist()
             results: dict[int, dict[int, _Best]] = {}
             chosen = None
@@ -414,7 +582,7 @@ class StructureFromMotion:
                     deferred.append(f)
                     continue
                 self.memory.fuse(f, b.points, b.weights, b.pose)
-                self.status[f] = REGISTERED
+                self._set_status(f, REGISTERED)
                 committed.append(f)
             self.update_keyframes(committed)
             gone = {chosen} | {ci for ci in results if not remaining[ci]}
@@ -427,6 +595,10 @@ class StructureFromMotion:
         """Last chance for a left-over frame (section 6.3): map it with each keyframe sub-cluster."""
         cfg = self.cfg
         groups = list(self.memory.kf_clusters)
+        if cfg.remap_max_subclusters is not None:  # bounded: the nearest sub-clusters, nearest first
+            d = self._set_distance_to_kf([[f]])[0]
+            order = torch.argsort(d, stable=True)[:cfg.remap_max_subclusters].tolist()
+            groups = [groups[g] for g in order]
         best: tuple[float, Prediction, int] | None = None
         for group in groups:
             group = [g for g in group if g != f]
@@ -446,11 +618,11 @@ class StructureFromMotion:
             return
         if best[0] > cfg.low_conf_frame_threshold:
             self._fuse(al)
-            self.status[f] = REGISTERED
+            self._set_status(f, REGISTERED)
             self.update_keyframes([f])
         elif not cfg.allow_unmapped_frames:
             self._fuse(al, [f])
-            self.status[f] = LOW_CONFIDENCE
+            self._set_status(f, LOW_CONFIDENCE)
         else:
             self.memory.unmapped.add(f)
 
@@ -511,7 +683,13 @@ class StructureFromMotion:
             self._tick("keyframe refinement")
 
     def refine_non_keyframes(self) -> None:
-        """Every non-keyframe with its nearest non-keyframes and keyframes (section 7.2)."""
+        """Every non-keyframe with its nearest non-keyframes and keyframes (section 7.2).
+
+        Neighbours are found with k-d trees over the camera centres of the snapshotted poses: a pose
+        distance ``D = angle / pi + lambda_t |dc| <= r`` implies ``|dc| <= r / lambda_t``, so only the
+        frames inside that ball get their exact ``D`` — ``O(log T)`` per window instead of ``O(T)``, same
+        neighbours in the same order.
+        """
         cfg = self.cfg
         kf_set = set(self.memory.kf_idx)
         kf = [k for k in self.memory.kf_idx if self.status[k] == REGISTERED]
@@ -523,19 +701,27 @@ class StructureFromMotion:
         non_poses = self.memory.poses(non)
         pos = {f: i for i, f in enumerate(non)}
         max_nb = cfg.max_kf_per_refinement // 2
+        near_non = _BallSearch(non_poses, cfg.lambda_t)
+        near_kf = _BallSearch(kf_poses, cfg.lambda_t)
         visited: set[int] = set()
         for f in non:
             if f in visited:
                 continue
-            d = pose_distances(non_poses[pos[f]:pos[f] + 1], non_poses, cfg.lambda_t)[0].numpy()
-            near = np.nonzero((d > 1e-6) & (d <= cfg.non_kf_search_window))[0]
-            nb = [non[int(i)] for i in near[np.argsort(d[near], kind="stable")][:max_nb]]
+            cand = near_non.within(non_poses[pos[f]:pos[f] + 1], cfg.non_kf_search_window)
+            d = pose_distances(non_poses[pos[f]:pos[f] + 1], non_poses[cand], cfg.lambda_t)[0].numpy()
+            keep = (d > 1e-6) & (d <= cfg.non_kf_search_window)
+            cand, d = cand[keep], d[keep]
+            nb = [non[int(i)] for i in cand[np.argsort(d, kind="stable")][:max_nb]]
             window = [f] + nb
-            dk = pose_distances(kf_poses, non_poses[[pos[g] for g in window]], cfg.lambda_t)
-            dk = dk.min(dim=1).values.numpy()
+            w_poses = non_poses[[pos[g] for g in window]]
+            cand = near_kf.within(w_poses, cfg.max_kf_search_distance)
+            dk = pose_distances(kf_poses[cand], w_poses, cfg.lambda_t).min(dim=1).values.numpy()
             order = np.argsort(dk, kind="stable")
-            anchors = [kf[int(i)] for i in order[dk[order] <= cfg.max_kf_search_distance]]
-            anchors = anchors[:max(cfg.max_kf_per_refinement - len(window), 1)] or [kf[int(order[0])]]
+            anchors = [kf[int(cand[i])] for i in order[dk[order] <= cfg.max_kf_search_distance]]
+            if not anchors:  # no keyframe within the radius: the nearest of all
+                dk = pose_distances(kf_poses, w_poses, cfg.lambda_t).min(dim=1).values.numpy()
+                anchors = [kf[int(np.argmin(dk))]]
+            anchors = anchors[:max(cfg.max_kf_per_refinement - len(window), 1)]
             before = {g: self.memory.mean_weight(g) for g in window}
             al = self.align(self.predict(anchors + window), len(anchors))
             visited.add(f)
@@ -562,6 +748,6 @@ class StructureFromMotion:
             self.refine_non_keyframes()
         seconds["global_mapping"] = time.perf_counter() - t0
         for f in self.memory.unmapped:
-            self.status[f] = UNREGISTERED
+            self._set_status(f, UNREGISTERED)
         return SfMResult(self.memory, list(self.status), list(self.memory.kf_idx), clusters,
-                         dict(self.attempts), self.num_calls, seconds)
+                         dict(self.attempts), self.num_calls, seconds, self.num_early_exits)

@@ -8,8 +8,11 @@
   pixel convention (centres at +0.5);
 - ``points.ply``: the dense coloured point cloud of every registered image, pixels with weight
   ``(c - 1) / c >= conf_threshold``, at most ``max_points`` (seeded random subset);
-- ``poses.json``: per image its name, status (``registered`` / ``low_confidence`` / ``unregistered``),
-  mean confidence, keyframe flag, mapping attempts and camera-to-world pose (map units);
+- ``sparse/1/``, ``sparse/2/``, ...: the same for each further component (images the main map could
+  not register, mapped on their own: a disjoint scene), each in its own frame and scale;
+- ``poses.json``: per image its name, component (the ``sparse/<k>`` it is in), status (``registered`` /
+  ``low_confidence`` / ``unregistered``), mean confidence, keyframe flag, mapping attempts and
+  camera-to-world pose (map units of its component);
 - ``summary.json``.
 """
 
@@ -25,6 +28,7 @@ import torch
 
 from amb3r.io.colmap import ColmapModel, Point3D, image_from_pose, pinhole_camera, write_model
 from amb3r.io.ply import write_ply
+from amb3r.pipelines.sfm.components import Reconstruction
 from amb3r.pipelines.sfm.mapping import LOW_CONFIDENCE, REGISTERED, UNREGISTERED, SfMResult
 from amb3r.pipelines.vo.sequence import CropResize
 
@@ -125,24 +129,42 @@ def write_points(path: Path, result: SfMResult, conf_threshold: float = 0.1, max
     return write_ply(path, xyz[sel], rgb[sel], comment="amb3r-sfm")
 
 
-def write_poses(path: Path, result: SfMResult, names: list[str], image_ids: dict[int, int]) -> None:
-    """``poses.json``: one entry per input image (see the module docstring)."""
-    kf = set(result.keyframes)
+def write_poses(path: Path, recon: Reconstruction, names: list[str], image_ids: list[dict[int, int]]) -> None:
+    """``poses.json``: one entry per input image (see the module docstring); ``component`` is the model
+    (``sparse/<component>``) the image is in, ``null`` if none; ``image_ids[k]`` maps component ``k``'s
+    frames (positions in its ``frames``) to its COLMAP image ids."""
+    main = recon.main
+    kf = set(main.keyframes)
+    where: dict[int, tuple[int, int]] = {}  # input image -> (component, position in that component)
+    for comp in recon.components[1:]:
+        pos = {f: j for j, f in enumerate(comp.frames)}
+        for f in comp.registered():
+            where[f] = (comp.id, pos[f])
     images = []
     for f, name in enumerate(names):
-        status = result.status[f]
+        if f in where:
+            k, j = where[f]
+            res = recon.components[k].result
+            status, keyframe = res.status[j], j in set(res.keyframes)
+        else:
+            k, j, res = 0, f, main
+            status, keyframe = main.status[f], f in kf
+        listed = status != UNREGISTERED
         images.append({
             "name": name,
-            "image_id": image_ids.get(f),
+            "component": k if listed else None,
+            "image_id": image_ids[k].get(j) if listed else None,
             "status": status,
             "registered": status == REGISTERED,
-            "confidence": float(result.memory.mean_weight(f)) if status != UNREGISTERED else None,
-            "keyframe": f in kf,
-            "attempts": int(result.attempts.get(f, 0)),
-            "pose_c2w": result.memory.pose(f).tolist() if status != UNREGISTERED else None,
+            "confidence": float(res.memory.mean_weight(j)) if listed else None,
+            "keyframe": keyframe,
+            "attempts": int(res.attempts.get(j, 0)),
+            "pose_c2w": res.memory.pose(j).tolist() if listed else None,
         })
-    path.write_text(json.dumps({"convention": "camera-to-world, OpenCV axes, map units", "images": images},
-                               indent=1) + "\n")
+    comps = [{"id": c.id, "model": f"sparse/{c.id}", "num_images": len(exported_frames(c.result))}
+             for c in recon.components]
+    path.write_text(json.dumps({"convention": "camera-to-world, OpenCV axes, map units (one frame and scale "
+                                "per component)", "components": comps, "images": images}, indent=1) + "\n")
 
 
 def _clean(v: Any) -> Any:

@@ -16,11 +16,17 @@ from omegaconf import DictConfig, OmegaConf
 from amb3r.errors import Amb3rError, InputError
 from amb3r.io.colmap import read_model
 from amb3r.io.images import read_image
-from amb3r.pipelines.sfm.clustering import cluster_images, feature_similarity_matrix, whiten_descriptors
+from amb3r.pipelines.sfm.components import Reconstruction, reconstruct_collection
 from amb3r.pipelines.sfm.config import SfMConfig
 from amb3r.pipelines.sfm.descriptors import encoder_descriptors, find_encoder, geometric_descriptors
-from amb3r.pipelines.sfm.mapping import REGISTERED, SfMResult, StructureFromMotion
-from amb3r.pipelines.sfm.outputs import write_colmap, write_points, write_poses, write_summary
+from amb3r.pipelines.sfm.mapping import REGISTERED, SfMResult
+from amb3r.pipelines.sfm.outputs import (
+    exported_frames,
+    write_colmap,
+    write_points,
+    write_poses,
+    write_summary,
+)
 from amb3r.pipelines.vo.sequence import CropResize, FrameSource, open_sequence
 
 __all__ = ["LoadedImages", "load_images", "compute_descriptors", "evaluate_against", "run_sfm"]
@@ -151,7 +157,19 @@ def _device(name: str) -> torch.device:
 
 
 def run_sfm(cfg: DictConfig) -> dict[str, Any]:
-    """Run the whole recipe (see conf/recipe/sfm.yaml); returns the summary also written to summary.json."""
+    """Run the whole recipe (see conf/recipe/sfm.yaml); returns the summary also written to summary.json.
+
+    ``threads`` applies to this call only (torch's thread count is restored afterwards)."""
+    threads = torch.get_num_threads()
+    try:
+        if cfg.get("threads"):
+            torch.set_num_threads(int(cfg.threads))
+        return _run_sfm(cfg)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run_sfm(cfg: DictConfig) -> dict[str, Any]:
     from amb3r.pipelines.vo.recipe import build_model
 
     t_start = time.perf_counter()
@@ -171,85 +189,107 @@ def run_sfm(cfg: DictConfig) -> dict[str, Any]:
                          f"{' (' + str(len(loaded.skipped)) + ' unreadable)' if loaded.skipped else ''}; "
                          "structure from motion needs at least 2")
     device = _device(str(cfg.get("device", "auto")))
-    model = build_model(cfg.model, loaded.source, None, device)
     autocast = bool(cfg.get("autocast", True))
+    model = _sfm_model(build_model(cfg.model, loaded.source, None, device), scfg, autocast)
     seed = int(cfg.get("seed", 0) or 0)
 
     t0 = time.perf_counter()
     feats = compute_descriptors(model, loaded, scfg, device, autocast)
-    x = whiten_descriptors(feats, scfg.whitening, scfg.whitening_eps)
     seconds["descriptors"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    clusters = cluster_images(x, scfg.min_cluster_size, scfg.max_cluster_size, scfg.cluster_runs,
-                              scfg.cluster_patience, seed, scfg.cluster_refine_passes,
-                              scfg.cluster_connectivity_weight, scfg.feature_block,
-                              sim=feature_similarity_matrix(x, scfg.feature_block),
-                              strict_max=scfg.strict_max_cluster_size)
-    seconds["clustering"] = time.perf_counter() - t0
-    log.info("amb3r-sfm: %d images in %d clusters", len(x), len(clusters))
-
     bar = None
     if cfg.get("progress", True):
         from tqdm import tqdm
 
-        bar = tqdm(total=len(x), unit="img", desc="amb3r-sfm", file=sys.stderr, mininterval=1.0)
+        bar = tqdm(total=len(feats), unit="img", desc="amb3r-sfm", file=sys.stderr, mininterval=1.0)
 
     def progress(n: int, stage: str) -> None:
         if bar is not None:
             bar.set_postfix_str(stage, refresh=False)
             bar.update(max(0, n - bar.n))
 
-    sfm = StructureFromMotion(model, scfg, loaded.images, x, loaded.frame_ids, device, autocast, progress,
-                              seed, spill=bool(cfg.get("spill", False)))
+    recon = reconstruct_collection(model, scfg, loaded.images, feats, loaded.frame_ids, device, autocast,
+                                   progress, seed, spill=bool(cfg.get("spill", False)))
     try:
-        result = sfm.run(clusters)
         if bar is not None:
             bar.close()
-        seconds.update(result.stage_seconds)
+        seconds.update(recon.seconds)
+        log.info("amb3r-sfm: %d images in %d clusters, %d component(s)", len(feats), len(recon.clusters),
+                 len(recon.components))
         t0 = time.perf_counter()
-        summary = _write_outputs(cfg, out, result, loaded, gt, seed)
+        summary = _write_outputs(cfg, out, recon, loaded, gt, seed)
         seconds["write"] = time.perf_counter() - t0
     finally:
-        sfm.memory.close()
+        recon.close()
     seconds["total"] = time.perf_counter() - t_start
-    sizes = [len(c) for c in clusters]
-    summary.update(num_clusters=len(clusters), cluster_size_min=min(sizes), cluster_size_max=max(sizes),
-                   num_model_calls=result.num_calls, seconds=seconds)
+    sizes = [len(c) for c in recon.clusters]
+    summary.update(num_clusters=len(recon.clusters), cluster_size_min=min(sizes), cluster_size_max=max(sizes),
+                   num_model_calls=recon.num_calls,
+                   num_early_exits=sum(c.result.num_early_exits for c in recon.components), seconds=seconds)
     write_summary(out / "summary.json", summary)
     log.info("amb3r-sfm: %d/%d images registered -> %s", summary["num_registered"], summary["num_images"],
              out)
     return summary
 
 
-def _write_outputs(cfg: DictConfig, out: Path, result: SfMResult, loaded: LoadedImages, gt: str | None,
+def _sfm_model(model: Any, cfg: SfMConfig, autocast: bool) -> Any:
+    """A two-stage model (AMB3R) gets the SfM's own front-/back-end logic with the in-model early exit
+    (:class:`~amb3r.pipelines.sfm.adapter.SfMFrontBack`) instead of the VO's robust selection."""
+    from amb3r.pipelines.vo.robust import RobustFrontBack
+
+    if isinstance(model, RobustFrontBack):
+        from amb3r.pipelines.sfm.adapter import SfMFrontBack
+
+        return SfMFrontBack(model.model, cfg.early_exit_margin, cfg.descriptor_chunk, autocast)
+    return model
+
+
+def _write_outputs(cfg: DictConfig, out: Path, recon: Reconstruction, loaded: LoadedImages, gt: str | None,
                    seed: int) -> dict[str, Any]:
     ply = cfg.get("ply", {}) or {}
     col = cfg.get("colmap", {}) or {}
-    if not any(s == REGISTERED for s in result.status):
+    result = recon.main
+    if not any(s == REGISTERED for c in recon.components for s in c.result.status):
         raise InputError(f"{cfg.input}: no image could be registered (every prediction failed); nothing "
                          "written")
-    info = write_colmap(out / "sparse" / "0", result, loaded.names, loaded.resizers,
-                        max_points=int(col.get("max_points", 100_000)),
-                        conf_threshold=float(col.get("conf_threshold", 0.1)), seed=seed)
-    n_points = write_points(out / "points.ply", result, float(ply.get("conf_threshold", 0.1)),
-                            int(ply.get("max_points", 3_000_000)), seed)
-    write_poses(out / "poses.json", result, loaded.names, info["image_ids"])
-    status = result.status
+    image_ids, comps, files = [], [], {}
+    for comp in recon.components:
+        names = [loaded.names[f] for f in comp.frames]
+        info = write_colmap(out / "sparse" / str(comp.id), comp.result, names,
+                            [loaded.resizers[f] for f in comp.frames],
+                            max_points=int(col.get("max_points", 100_000)),
+                            conf_threshold=float(col.get("conf_threshold", 0.1)), seed=seed)
+        ply_name = "points.ply" if comp.id == 0 else f"points_{comp.id}.ply"
+        n_points = write_points(out / ply_name, comp.result, float(ply.get("conf_threshold", 0.1)),
+                                int(ply.get("max_points", 3_000_000)), seed)
+        image_ids.append(info["image_ids"])
+        exported = exported_frames(comp.result)
+        comps.append({"id": comp.id, "model": f"sparse/{comp.id}", "points": ply_name,
+                      "num_images": len(exported), "num_points": n_points,
+                      "num_colmap_points": info["points"],
+                      "images": [names[j] for j in exported][:1000]})
+        files[f"colmap_{comp.id}" if comp.id else "colmap"] = f"sparse/{comp.id}"
+    write_poses(out / "poses.json", recon, loaded.names, image_ids)
+    where = recon.component_of(len(result.status))
+    status = [REGISTERED if where[f] is not None else s for f, s in enumerate(result.status)]
     summary: dict[str, Any] = {
         "input": str(cfg.input),
         "model": str(OmegaConf.select(cfg, "model.name", default=OmegaConf.select(cfg, "model._target_"))),
         "resolution": [int(loaded.images.shape[2]), int(loaded.images.shape[1])],
         "num_images": len(status) + len(loaded.skipped),
         "num_readable": len(status),
-        "num_registered": sum(s == REGISTERED for s in status),
+        # the main model (sparse/0), which rra5 / rta5 evaluate
+        "num_registered": sum(s == REGISTERED for s in result.status),
         "num_low_confidence": sum(s == "low_confidence" for s in status),
         "num_unregistered": sum(s == "unregistered" for s in status) + len(loaded.skipped),
         "unregistered": [loaded.names[i] for i, s in enumerate(status) if s != REGISTERED][:1000],
         "skipped": [{"name": n, "reason": r} for n, r in loaded.skipped],
+        "num_components": len(comps),
+        "num_in_other_components": sum(c["num_images"] for c in comps[1:]),
+        "components": comps,
         "num_keyframes": len(result.keyframes),
-        "num_points": n_points,
-        "num_colmap_points": info["points"],
-        "files": {"colmap": "sparse/0", "points": "points.ply", "poses": "poses.json"},
+        "num_points": comps[0]["num_points"],
+        "num_colmap_points": comps[0]["num_colmap_points"],
+        "files": {**files, "points": "points.ply", "poses": "poses.json"},
     }
     if gt is not None:
         summary.update(evaluate_against(gt, result, loaded.names))
