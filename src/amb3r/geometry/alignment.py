@@ -354,13 +354,17 @@ def align_scale_l1(
         is_min[..., 0] |= ~is_min.any(-1)  # no sign change: take the first candidate
         cand_b, cand_i = torch.where(is_min)
         cand_a = ratio[cand_b, cand_i]
+        # upsampled or exact data repeat ratios: evaluate each distinct (element, scale) once
+        pairs, inverse = torch.unique(torch.stack([cand_b.to(cand_a.dtype), cand_a], 1), dim=0,
+                                      return_inverse=True)  # fmt: skip
+        uniq_b, uniq_a = pairs[:, 0].long(), pairs[:, 1]
         chunk = max(1, 4096**2 // n)  # bound the (candidates, n) residual tensor
         values = torch.cat(
             [
                 _truncated_objective(ca[:, None], x[cb], y[cb], w[cb], trunc)
-                for ca, cb in zip(cand_a.split(chunk), cand_b.split(chunk), strict=True)
+                for ca, cb in zip(uniq_a.split(chunk), uniq_b.split(chunk), strict=True)
             ]
-        )
+        )[inverse]
         minima = torch.full((bsz,), torch.inf, dtype=values.dtype, device=values.device)
         minima = minima.scatter_reduce(0, cand_b, values, reduce="amin", include_self=False)
         # among candidates attaining the minimum of their batch element keep the last one
