@@ -158,6 +158,15 @@ def test_unregistered_images_count_as_failures(tmp_path):
     # an image the pipeline never read at all (not in poses.json) fails in the same way
     (tmp_path / "poses.json").write_text(json.dumps({"images": entries[:3]}))
     assert sfm_scene_metrics(tmp_path / "poses.json", names, gt)["RRA@5"] == pytest.approx(50.0)
+    # an image of a separate component (sparse/1) is posed in that component's frame: a failure too,
+    # even when its pose happens to be right
+    entries[3].update(registered=True, pose_c2w=pred[3].tolist(), component=1)
+    (tmp_path / "poses.json").write_text(json.dumps({"images": entries}))
+    m = sfm_scene_metrics(tmp_path / "poses.json", names, gt)
+    assert m["RRA@5"] == pytest.approx(50.0) and m["registered"] == 3
+    entries[3]["component"] = 0
+    (tmp_path / "poses.json").write_text(json.dumps({"images": entries}))
+    assert sfm_scene_metrics(tmp_path / "poses.json", names, gt)["RRA@5"] == pytest.approx(100.0)
 
 
 def test_missing_files_give_clear_errors(synthetic, tmp_path):

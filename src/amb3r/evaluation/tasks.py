@@ -440,7 +440,8 @@ def sfm_scene_metrics(poses_json: str | Path, names: list[str], gt_poses: np.nda
 
     ``poses_json`` is the recipe's ``poses.json``; the pose of an image is whatever the map holds (also
     ``low_confidence`` frames); an image the map does not hold (``unregistered``, unreadable, absent)
-    gets a zero pose and so fails every pair it is in, as in the reference.
+    gets a zero pose and so fails every pair it is in, as in the reference. Images of another component
+    (``sparse/1`` ...) are posed in that component's frame, so they count as not held by the main map.
     """
     import json
 
@@ -451,6 +452,8 @@ def sfm_scene_metrics(poses_json: str | Path, names: list[str], gt_poses: np.nda
     registered = 0
     for j, n in enumerate(names):
         e = entries.get(n)
+        if e is not None and e.get("component", 0) not in (0, None):
+            e = None
         if e is not None and e.get("pose_c2w") is not None:
             pred[j] = np.asarray(e["pose_c2w"], dtype=np.float64)
         registered += int(bool(e and e.get("registered")))
