@@ -8,8 +8,11 @@ scale, and the metric-scale error ``|median(d_metric / d_gt) - 1|``. Writes ``<o
 rows ``frontend`` and ``backend`` (numbers measured by this run) and the stages' summaries.
 
 Every stage is an ``amb3r-train experiment=demo task=...`` run (see ``conf/experiment/demo.yaml``), so the
-demo exercises exactly what users run. ``--scale`` multiplies the number of training samples per stage
-(1.0: the 15-minute budget on 2 cores; the tests use a small fraction).
+demo exercises exactly what users run. The back-end stage trains on scenes the front-end never saw
+(``--backend-scenes``, another seed): behind a front-end that has fitted its own training scenes there is
+nothing left to correct, while on fresh scenes the front-end makes the errors it makes on held-out ones.
+``--scale`` multiplies the number of training samples per stage (1.0: the 15-minute budget on 2 cores; the
+tests use a small fraction).
 """
 
 from __future__ import annotations
@@ -29,10 +32,17 @@ COLUMNS = ("abs_rel", "delta_1_25", "pointmap_err", "metric_scale_err", "auc_30"
 # samples per epoch and epochs of each stage at --scale 1 (batch 2 of 3-4 frames at 56 x 42)
 STAGES: dict[str, dict[str, Any]] = {
     "frontend": {"samples": 200, "epochs": 14, "lr": 1.0e-3},
-    # at this scale the back-end gained only when supervised like the demo front-end (raw prediction in
-    # the normalised GT frame, no ROE alignment): with ROE (lr 1e-3 / 2e-4 / 5e-5) its validation loss
-    # stayed above the front-end's; see the training issue's note
-    "backend": {"samples": 200, "epochs": 5, "lr": 2.0e-4, "overrides": ["task.loss.scale_align=false"]},
+    # the back-end trains on scenes the front-end was not trained on (on its own training scenes the
+    # front-end is overfitted, train loss 2.1 vs 2.66 held out, and leaves nothing to correct), lr 3e-3, no
+    # weight decay on the zero convs, raw prediction supervised (with ROE alignment it did no better end to
+    # end). Even so its gain on 32 held-out scenes is within noise; see the training issue's note
+    "backend": {
+        "samples": 200,
+        "epochs": 10,
+        "lr": 3.0e-3,
+        "fresh_scenes": True,
+        "overrides": ["task.loss.scale_align=false", "task.optimizer.weight_decay=0.0"],
+    },
     "scale_head": {"samples": 200, "epochs": 3, "lr": 1.0e-3},
 }
 
@@ -46,9 +56,14 @@ def _run(cmd: list[str], log_path: Path, env: dict[str, str]) -> None:
         raise SystemExit(f"demo: `{' '.join(cmd)}` failed (exit {proc.returncode}); log {log_path}:\n{tail}")
 
 
-def make_data(data_dir: Path, train_scenes: int, val_scenes: int, env: dict[str, str]) -> None:
-    """Synthetic shards under ``data_dir/synthetic/{train,val}`` (held-out val scenes: another seed)."""
-    for split, scenes, seed in (("train", train_scenes, 0), ("val", val_scenes, 1)):
+def make_data(data_dir: Path, train_scenes: int, val_scenes: int, env: dict[str, str],
+              backend_scenes: int = 0) -> None:  # fmt: skip
+    """Synthetic shards under ``data_dir/synthetic/{train,val,backend}``: the front-end's training scenes,
+    the held-out evaluation scenes and the back-end stage's own training scenes (one seed each)."""
+    splits = [("train", train_scenes, 0), ("val", val_scenes, 1)]
+    if backend_scenes > 0:
+        splits.append(("backend", backend_scenes, 2))
+    for split, scenes, seed in splits:
         out = data_dir / "synthetic" / split
         if (out / "index.json").is_file():
             continue
@@ -69,6 +84,8 @@ def train_stage(task: str, out: Path, data_dir: Path, scale: float, extra: list[
            f"data.samples_per_epoch={samples}", f"trainer.max_epochs={epochs}",
            f"task.optimizer.lr={st['lr']}", "callbacks.progress_bar.refresh_rate=0", *st.get("overrides", []),
            *extra]  # fmt: skip
+    if st.get("fresh_scenes") and (data_dir / "synthetic" / "backend" / "index.json").is_file():
+        cmd.append(f"data.train.0.path={data_dir / 'synthetic' / 'backend'}")
     t0 = time.time()
     _run(cmd, out / f"{task}.log", env)
     summary = json.loads((run_dir / "summary.json").read_text())
@@ -125,8 +142,10 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--out", default="outputs/demo", help="output folder (results.json, runs, logs)")
     p.add_argument("--scale", type=float, default=1.0, help="training samples per stage x this")
     p.add_argument("--train-scenes", type=int, default=32)
-    p.add_argument("--val-scenes", type=int, default=8)
-    p.add_argument("--eval-samples", type=int, default=16)
+    p.add_argument("--val-scenes", type=int, default=32)
+    p.add_argument("--backend-scenes", type=int, default=None,
+                   help="the back-end stage's own training scenes (default: 8 x --train-scenes)")  # fmt: skip
+    p.add_argument("--eval-samples", type=int, default=64)
     p.add_argument("--threads", type=int, default=int(os.environ.get("AMB3R_DEMO_THREADS", "2")))
     a = p.parse_args(argv)
     out = Path(a.out).resolve()
@@ -136,7 +155,8 @@ def main(argv: list[str] | None = None) -> dict:
     env.setdefault("OMP_NUM_THREADS", str(a.threads))
     t0 = time.time()
     print(f"[demo] synthetic shards -> {data_dir}", flush=True)
-    make_data(data_dir, a.train_scenes, a.val_scenes, env)
+    backend_scenes = 8 * a.train_scenes if a.backend_scenes is None else a.backend_scenes
+    make_data(data_dir, a.train_scenes, a.val_scenes, env, backend_scenes)
     stages = {}
     print("[demo] 1/3 front-end (task=frontend)", flush=True)
     stages["frontend"] = train_stage("frontend", out, data_dir, a.scale, [], env, a.threads)
