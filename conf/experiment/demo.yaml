@@ -18,14 +18,6 @@ model:
     autocast_dtype: null
     frames_chunk_size: null
   backend:
-    # PTv3's "BN" layers are GroupNorm(32): with model/backend/ptv3_tiny's 32 channels every group holds
-    # one channel, so each point's features normalise to the bias and the back-end's output does not depend
-    # on its input at all. 128 channels (4 per group, as the released model's first stages) fix that.
-    ptv3:
-      enc_channels: [128, 128, 128, 128, 128]
-      enc_num_head: [4, 4, 4, 4, 4]
-      dec_channels: [128, 128, 128, 128]
-      dec_num_head: [4, 4, 4, 4]
     # trained from scratch here: interpolate from the voxels at their true coordinates (the released
     # checkpoint's v1 compares points with bbox-relative voxel coordinates)
     interp_v2: true

@@ -35,9 +35,9 @@ BACKEND_KWARGS = {
     "out_dim": 32, "voxel_size": 0.1, "k_neighbors": 4, "chunk_size": 50000,
     "ptv3": {
         "in_channels": 32, "order": ["z", "z-trans", "hilbert", "hilbert-trans"], "stride": [2, 2],
-        "enc_depths": [1, 1, 1], "enc_channels": [32, 32, 32], "enc_num_head": [2, 2, 2],
-        "enc_patch_size": [16, 16, 16], "dec_depths": [1, 1], "dec_channels": [32, 32],
-        "dec_num_head": [2, 2], "dec_patch_size": [16, 16], "mlp_ratio": 2, "drop_path": 0.0,
+        "enc_depths": [1, 1, 1], "enc_channels": [128, 128, 128], "enc_num_head": [4, 4, 4],
+        "enc_patch_size": [16, 16, 16], "dec_depths": [1, 1], "dec_channels": [128, 128],
+        "dec_num_head": [4, 4], "dec_patch_size": [16, 16], "mlp_ratio": 2, "drop_path": 0.0,
         "shuffle_orders": False, "enable_flash": True, "attn_impl": "sdpa", "sparse_conv_impl": "torch",
     },
 }  # fmt: skip

@@ -21,6 +21,7 @@ Behaviours of the reference kept on purpose (they change the numbers):
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import torch
@@ -85,6 +86,14 @@ class PointGroupNorm(nn.GroupNorm):
 
 
 def _group_norm(channels: int) -> nn.GroupNorm:
+    if channels < 2 * 32:
+        # legal (the reference's small test configs do it), but each group is a single channel of a
+        # single point: the layer outputs its bias whatever the input
+        warnings.warn(
+            f"PTv3 GroupNorm(32) over {channels} channels per point normalises every feature to the bias: "
+            "the output does not depend on the input; use >= 64 channels (the released model: >= 128)",
+            stacklevel=3,
+        )
     return PointGroupNorm(32, channels, eps=1e-3)
 
 
