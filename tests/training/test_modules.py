@@ -134,7 +134,7 @@ def _backend_module(model, lr: float) -> BackendModule:
 
 def test_backend_overfits_a_target_it_can_reach(fitted_frontend, shards) -> None:
     """Ground truth made by the same frozen front-end with a random (non-zero) injection, which the
-    zero-initialised back-end can represent: its supervision error must fall >= 10x in 200 steps (14.7x
+    zero-initialised back-end can represent: its supervision error must fall >= 10x in 200 steps (11.7x
     measured; the camera term keeps a floor: only the teacher's last camera-head iteration is the target)."""
     batch = load_batch(shards["train"])
     teacher = copy.deepcopy(fitted_frontend).eval()
