@@ -23,40 +23,25 @@ the same surface point has the same colour in every view and matching is possibl
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 import torch
 
-SCENE_TYPES = ("indoor", "object", "driving", "outdoor")
-
-_BIG = 1e10
-_MISS = 1e20
-_EPS = 1e-4
-
-# primitive type codes
-T_ROOM, T_BOX, T_SPHERE, T_CYL, T_GROUND = 0, 1, 2, 3, 4
-
-
-@dataclass
-class Scene:
-    """Primitives + materials in the scene frame. Arrays are float64 numpy; see module docstring."""
-
-    scene_type: str
-    world_from_scene: np.ndarray = field(default_factory=lambda: np.eye(4))
-    rooms: list = field(default_factory=list)  # (lo (3,), hi (3,))
-    boxes: list = field(default_factory=list)  # (lo (3,), hi (3,))
-    spheres: list = field(default_factory=list)  # (center (3,), radius)
-    cylinders: list = field(default_factory=list)  # (cx, cy, radius, zmin, zmax)
-    grounds: list = field(default_factory=list)  # h
-    # one material per primitive, in the order rooms, boxes, spheres, cylinders, grounds
-    materials: list = field(default_factory=list)  # (rgb (3,) in [0,1], cell size m, seed int)
-    light: np.ndarray = field(default_factory=lambda: np.array([0.4, 0.3, 0.87]))
-    sky: tuple = ((0.62, 0.75, 0.92), (0.35, 0.5, 0.8))  # horizon, zenith
-    max_range: float = 1e9  # primitives farther than this from the camera are skipped
-
-    def n_primitives(self) -> int:
-        return len(self.rooms) + len(self.boxes) + len(self.spheres) + len(self.cylinders) + len(self.grounds)
+# the scene description, constants and branch-free helpers are shared with the current renderer
+from .render import (  # noqa: F401
+    _BIG,
+    _EDGES,
+    _EPS,
+    _MISS,
+    SCENE_TYPES,
+    T_BOX,
+    T_CYL,
+    T_GROUND,
+    T_ROOM,
+    T_SPHERE,
+    Scene,
+    _miss,
+    _step,
+)
 
 
 class _Packed:
@@ -379,18 +364,3 @@ class Renderer:
             sky = float(self.p.sky[0, k]) + el * float(self.p.sky[1, k] - self.p.sky[0, k])
             out[:, k] = ((sky + hitf * (col - sky)).clamp(0, 1) * 255 + 0.5).to(torch.uint8)
         return out
-
-
-# the 12 edges of a box whose corners are ordered x-major, then y, then z (index = 4 ix + 2 iy + iz)
-_EDGES = np.array([(i, i | bit) for i in range(8) for bit in (1, 2, 4) if not i & bit])
-
-
-def _step(x: torch.Tensor) -> torch.Tensor:
-    """1 where ``x > 0`` (beyond 1e-30), else 0, as float, without a comparison."""
-    return (x * 1e30).clamp(0, 1)
-
-
-def _miss(x: torch.Tensor) -> torch.Tensor:
-    """``_MISS`` where ``x > 0`` (a miss condition), else 0. ``_MISS`` dwarfs any ray parameter (even the
-    ±1e12 of rays parallel to a plane), so a candidate with a miss is never nearer than ``_BIG``."""
-    return (x * 1e30).clamp(0, _MISS)
