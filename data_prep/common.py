@@ -14,6 +14,7 @@ import numpy as np
 
 from amb3r.data.shards import Chunk, run_jobs, sample_key, write_job
 from amb3r.errors import DataError, InputError
+from amb3r.geometry.rotations import quaternion_to_matrix
 from amb3r.io.depth import read_depth
 from amb3r.io.images import read_image
 from amb3r.utils.files import atomic_write_text
@@ -327,16 +328,10 @@ def select_scenes(names: list[str], spec: object) -> list[str]:
 
 
 def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Unit quaternion ``(w, x, y, z)`` -> rotation ``(3, 3)``; NaN when ``q`` is (near) zero."""
+    """Unit quaternion ``(w, x, y, z)`` (scalar first, as ASE and Map-free store it) -> rotation
+    ``(3, 3)``; NaN when ``q`` is (near) zero."""
     q = np.asarray(q, np.float64)
     n = np.linalg.norm(q)
     if not np.isfinite(n) or n < 1e-8:
         return np.full((3, 3), np.nan)
-    w, x, y, z = q / n
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    return quaternion_to_matrix(q[[1, 2, 3, 0]] / n)

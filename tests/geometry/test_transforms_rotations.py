@@ -226,3 +226,65 @@ def test_average_transforms_weights_and_sign_flips():
     assert torch.allclose(quaternion_to_matrix(m1), quaternion_to_matrix(m2), atol=1e-12)
     with pytest.raises(InputError):
         average_transforms(stack, torch.ones(3))
+
+
+# --- NumPy input: the trajectory / COLMAP files convert without torch, through the same lines ---
+
+
+def test_rotations_numpy_match_torch_and_scipy():
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from amb3r.geometry.rotations import (
+        matrix_to_quaternion,
+        quaternion_multiply,
+        quaternion_to_matrix,
+        rotation_angle,
+    )
+
+    rot = Rotation.random(500, random_state=3)
+    q = rot.as_quat()  # (x, y, z, w), scipy as an independent oracle
+    m = rot.as_matrix()
+    ref = np.where(q[:, 3:] < 0, -q, q)
+    assert isinstance(quaternion_to_matrix(q), np.ndarray)
+    np.testing.assert_allclose(quaternion_to_matrix(q), m, atol=1e-12)
+    np.testing.assert_allclose(quaternion_to_matrix(3.0 * q), m, atol=1e-12)  # implicit normalisation
+    np.testing.assert_allclose(matrix_to_quaternion(m), ref, atol=1e-12)
+    # torch gives the same numbers from the same lines
+    tq = matrix_to_quaternion(torch.from_numpy(m))
+    assert isinstance(tq, torch.Tensor)
+    np.testing.assert_allclose(tq.numpy(), matrix_to_quaternion(m), atol=1e-15)
+    tm = quaternion_to_matrix(torch.from_numpy(q)).numpy()
+    np.testing.assert_allclose(tm, quaternion_to_matrix(q), atol=1e-15)
+    prod = quaternion_multiply(q[:250], q[250:])
+    np.testing.assert_allclose(quaternion_to_matrix(prod), m[:250] @ m[250:], atol=1e-12)
+    rel = (rot[:250].inv() * rot[250:]).magnitude()
+    np.testing.assert_allclose(rotation_angle(m[:250], m[250:]), rel, atol=1e-6)
+    # a float32-orthonormal matrix: normalize=True gives a unit quaternion
+    noisy = m.astype(np.float32).astype(np.float64) * (1 + 1e-6)
+    assert np.abs(np.linalg.norm(matrix_to_quaternion(noisy, normalize=True), axis=-1) - 1).max() < 1e-14
+    assert np.abs(np.linalg.norm(matrix_to_quaternion(noisy), axis=-1) - 1).max() > 1e-8
+
+
+def test_rotation_magnitude_accurate_near_zero_and_pi():
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from amb3r.geometry.rotations import rotation_angle, rotation_magnitude
+
+    angles = np.array([1e-9, 1e-6, 1e-3, 0.5, 3.0, np.pi - 1e-7])
+    axes = Rotation.random(len(angles), random_state=1).as_rotvec()
+    axes /= np.linalg.norm(axes, axis=-1, keepdims=True)
+    m = Rotation.from_rotvec(axes * angles[:, None]).as_matrix()
+    np.testing.assert_allclose(rotation_magnitude(m), angles, rtol=1e-6, atol=1e-15)
+    deg = rotation_magnitude(torch.from_numpy(m), degrees=True).numpy()
+    np.testing.assert_allclose(deg, np.degrees(angles), rtol=1e-6, atol=1e-13)
+    # the arccos of the trace loses small angles: the reason RPE uses the magnitude
+    assert rotation_angle(m[:1], np.eye(3)[None])[0] == 0.0
+
+
+def test_rotations_reject_other_types():
+    from amb3r.geometry.rotations import quaternion_to_matrix
+
+    with pytest.raises(TypeError, match="numpy.ndarray or torch.Tensor"):
+        quaternion_to_matrix([0.0, 0.0, 0.0, 1.0])

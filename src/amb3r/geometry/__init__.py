@@ -45,6 +45,7 @@ _EXPORTS: dict[str, str] = {
     "robust_scale_alignment": "alignment",
     "rotation_angle": "rotations",
     "rotation_angle_matrix": "pose_distance",
+    "rotation_magnitude": "rotations",
     "rotation_error_deg": "pose_errors",
     "scale_invariant_alignment": "alignment",
     "slerp": "rotations",

@@ -14,20 +14,9 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
+from amb3r.geometry._namespace import array_namespace
 
 __all__ = ["umeyama_solve"]
-
-
-def _namespace(x: Any) -> Any:
-    """``numpy`` for an ndarray, ``torch`` for a tensor (imported only then)."""
-    if isinstance(x, np.ndarray):
-        return np
-    if type(x).__module__.split(".")[0] == "torch":
-        import torch
-
-        return torch
-    raise TypeError(f"umeyama_solve: expected a numpy.ndarray or torch.Tensor, got {type(x).__name__}")
 
 
 def umeyama_solve(
@@ -51,7 +40,7 @@ def umeyama_solve(
         ``R (..., 3, 3)``, ``t (..., 3)``, ``s (...)`` and ``D (..., 3)``, the singular values of the
         (weighted mean) cross-covariance ``C``, descending (for rank checks).
     """
-    xp = _namespace(src)
+    xp = array_namespace(src, "umeyama_solve")
     if weights is None:
         mu_s, mu_t = src.mean(-2), tgt.mean(-2)
         ds, dt = src - mu_s[..., None, :], tgt - mu_t[..., None, :]

@@ -19,9 +19,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from amb3r.errors import DataError, InputError
+from amb3r.geometry.rotations import matrix_to_quaternion, quaternion_to_matrix
 from amb3r.utils.files import atomic_write_bytes
 
 # model name -> (id, number of params)
@@ -82,7 +82,7 @@ class ColmapImage:
         """World-to-camera ``(4, 4)``."""
         E = np.eye(4)
         w, x, y, z = self.qvec
-        E[:3, :3] = Rotation.from_quat([x, y, z, w]).as_matrix()
+        E[:3, :3] = quaternion_to_matrix(np.array([x, y, z, w], dtype=np.float64))
         E[:3, 3] = self.tvec
         return E
 
@@ -111,10 +111,8 @@ class ColmapModel:
 def image_from_pose(image_id: int, pose_c2w: np.ndarray, camera_id: int, name: str) -> ColmapImage:
     """A ``ColmapImage`` from a camera-to-world ``(4, 4)`` pose."""
     E = np.linalg.inv(np.asarray(pose_c2w, dtype=np.float64))
-    x, y, z, w = Rotation.from_matrix(E[:3, :3]).as_quat()
+    x, y, z, w = matrix_to_quaternion(E[:3, :3], normalize=True)  # w >= 0, as COLMAP writes them
     q = np.array([w, x, y, z])
-    if q[0] < 0:  # COLMAP writes quaternions with non-negative w
-        q = -q
     return ColmapImage(image_id, q, E[:3, 3].copy(), camera_id, name)
 
 

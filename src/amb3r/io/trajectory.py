@@ -13,9 +13,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from amb3r.errors import DataError, InputError
+from amb3r.geometry.rotations import matrix_to_quaternion, quaternion_to_matrix
 from amb3r.utils.files import atomic_write_text
 
 TrajectoryFormat = str  # "tum" | "kitti" | "euroc"
@@ -58,7 +58,7 @@ def _poses_from_quat(
         raise DataError(f"{where}: invalid pose at data row(s) {rows} (NaN or zero quaternion)")
     poses = np.tile(np.eye(4), (len(xyz), 1, 1))
     good = ~bad
-    poses[good, :3, :3] = Rotation.from_quat(quat_xyzw[good] / norms[good, None]).as_matrix()
+    poses[good, :3, :3] = quaternion_to_matrix(quat_xyzw[good] / norms[good, None])
     poses[good, :3, 3] = xyz[good]
     poses[bad] = np.nan
     return poses
@@ -140,7 +140,7 @@ def write_tum(path: str | Path, timestamps: np.ndarray, poses: np.ndarray) -> No
     poses = np.asarray(poses, dtype=np.float64)
     if poses.shape != (len(timestamps), 4, 4) and poses.shape != (len(timestamps), 3, 4):
         raise InputError(f"poses must be (N, 4, 4) or (N, 3, 4) with N={len(timestamps)}, got {poses.shape}")
-    quat = Rotation.from_matrix(poses[:, :3, :3]).as_quat()  # (x, y, z, w)
+    quat = matrix_to_quaternion(poses[:, :3, :3], normalize=True)  # (x, y, z, w)
     lines = ["# timestamp tx ty tz qx qy qz qw"]
     for ts, pose, q in zip(timestamps, poses, quat):
         t = pose[:3, 3]

@@ -5,60 +5,53 @@
 - :mod:`.recon` — 3-D reconstruction accuracy / completeness / Rel (scipy KD-tree).
 - :mod:`.pose` — pairwise relative pose errors, RRA/RTA@τ, AUC@30 (mAA_30), SfM RRA@5/RTA@5.
 - :mod:`.trajectory` — evo-style timestamp association, Umeyama alignment, ATE and RPE.
+
+The names load lazily (PEP 562), as in :mod:`amb3r.geometry`: the trajectory metrics of a recipe or the
+ATE tool do not import SciPy's spatial package (the KD-tree of :mod:`.recon`) nor torch.
 """
 
-from amb3r.metrics.depth import (
-    align_depth,
-    align_lstsq,
-    align_median,
-    depth_errors,
-    monodepth_metrics,
-    mvdepth_metrics,
-    videodepth_metrics,
-)
-from amb3r.metrics.pose import (
-    camera_pose_metrics,
-    pose_auc,
-    relative_pose_errors,
-    sfm_pose_metrics,
-)
-from amb3r.metrics.recon import (
-    median_norm_scale,
-    pointmap_recon_metrics,
-    recon_metrics,
-    to_first_camera,
-)
-from amb3r.metrics.trajectory import (
-    align_trajectory,
-    associate,
-    ate,
-    ate_all_and_keyframes,
-    error_statistics,
-    rpe,
-    umeyama,
-)
+from __future__ import annotations
 
-__all__ = [
-    "align_depth",
-    "align_lstsq",
-    "align_median",
-    "depth_errors",
-    "monodepth_metrics",
-    "mvdepth_metrics",
-    "videodepth_metrics",
-    "camera_pose_metrics",
-    "pose_auc",
-    "relative_pose_errors",
-    "sfm_pose_metrics",
-    "median_norm_scale",
-    "pointmap_recon_metrics",
-    "recon_metrics",
-    "to_first_camera",
-    "align_trajectory",
-    "associate",
-    "ate",
-    "ate_all_and_keyframes",
-    "error_statistics",
-    "rpe",
-    "umeyama",
-]
+from importlib import import_module
+from typing import Any
+
+# public name -> module of this package that defines it
+_EXPORTS: dict[str, str] = {
+    "align_depth": "depth",
+    "align_lstsq": "depth",
+    "align_median": "depth",
+    "depth_errors": "depth",
+    "monodepth_metrics": "depth",
+    "mvdepth_metrics": "depth",
+    "videodepth_metrics": "depth",
+    "camera_pose_metrics": "pose",
+    "pose_auc": "pose",
+    "relative_pose_errors": "pose",
+    "sfm_pose_metrics": "pose",
+    "median_norm_scale": "recon",
+    "pointmap_recon_metrics": "recon",
+    "recon_metrics": "recon",
+    "to_first_camera": "recon",
+    "align_trajectory": "trajectory",
+    "associate": "trajectory",
+    "ate": "trajectory",
+    "ate_all_and_keyframes": "trajectory",
+    "error_statistics": "trajectory",
+    "rpe": "trajectory",
+    "umeyama": "trajectory",
+}
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from amb3r.errors import DataError, InputError
+from amb3r.geometry.rotations import rotation_magnitude
 from amb3r.geometry.umeyama import umeyama_solve
 
 __all__ = [
@@ -305,10 +306,8 @@ def rpe(
     if relation == "translation":
         err = np.linalg.norm(e[:, :3, 3], axis=-1)
     elif relation == "rotation_deg":
-        from scipy.spatial.transform import Rotation
-
         # rotation-vector norm, accurate near 0 (arccos of the trace is not), as evo's so3_log_angle
-        err = np.degrees(Rotation.from_matrix(e[:, :3, :3]).magnitude())
+        err = rotation_magnitude(e[:, :3, :3], degrees=True)
     else:
         raise InputError(f"rpe: unknown relation {relation!r}; expected 'translation' or 'rotation_deg'")
     out: dict = error_statistics(err)
