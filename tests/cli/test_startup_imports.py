@@ -62,3 +62,39 @@ def test_recipes_import_no_lightning_or_wandb(tmp_path):
     assert not {"lightning", "pytorch_lightning", "wandb"} & set(seen["runs"])
     assert (tmp_path / "runs" / "vo" / "trajectory.txt").is_file()
     assert (tmp_path / "runs" / "sfm" / "sparse" / "0").is_dir()
+
+
+_SCRIPT_LIGHT = r"""
+import json, runpy, sys
+seq, out = sys.argv[1], sys.argv[2]
+seen = {}
+for name, args in {
+    "eval": ["mode=ate", f"est={seq}/groundtruth.txt", f"gt={seq}/groundtruth.txt"],
+    "vo": [f"input={seq}", "model=oracle", "progress=false"],
+}.items():
+    sys.argv = [f"amb3r-{name}", *args, f"hydra.run.dir={out}/{name}"]
+    try:
+        runpy.run_module(f"amb3r.cli.{name}", run_name="__main__")
+    except SystemExit as exc:
+        if exc.code not in (0, None):
+            raise
+    seen[name] = sorted(m for m in ("torch", "scipy", "scipy.spatial") if m in sys.modules)
+print(json.dumps(seen))
+"""
+
+
+def test_ate_runs_without_torch_and_vo_without_scipy_spatial(tmp_path):
+    """The ATE tool reads TUM files and aligns them without torch or SciPy (the quaternion conversions and
+    Umeyama are NumPy code paths); the VO recipe's trajectory I/O and metrics need no SciPy spatial."""
+    seq = tmp_path / "seq"
+    write_sequence(build_sequence("orbit", 12, 0, 32, 24), seq)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT / "src"), str(ROOT)]), OMP_NUM_THREADS="1")
+    proc = subprocess.run(
+        [sys.executable, "-c", _SCRIPT_LIGHT, str(seq), str(tmp_path / "runs")],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    seen = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert seen["eval"] == []
+    assert "torch" in seen["vo"] and "scipy.spatial" not in seen["vo"]
+    assert (tmp_path / "runs" / "vo" / "trajectory.txt").is_file()

@@ -10,6 +10,7 @@ interp_v2: false      # the released checkpoint uses v1 (voxel coordinates witho
 zero_conv: true       # false: residual injections ("w/o zero conv" ablation)
 patch_size: 14
 chunk_size: 50000     # points per KNN chunk
+downblock_conv_impl: auto  # auto: Winograd F(4x4,3x3) in CPU fp32 inference (>= 256 channels) | direct
 ptv3:
   in_channels: 1024
   order: [z, z-trans, hilbert, hilbert-trans]

@@ -18,6 +18,7 @@ from torch import nn
 from amb3r.errors import InputError
 from amb3r.models.backend.ptv3 import PointTransformerV3
 from amb3r.models.backend.voxel import knn_interpolate, voxelize
+from amb3r.models.backend.winograd import transform_weight, winograd_conv3x3
 
 
 class ZeroConvBlock(nn.Module):
@@ -48,10 +49,24 @@ class ZeroConvBlock(nn.Module):
 
 class DownBlock(nn.Module):
     """Point grid (Hs, Ws) → patch grid (Hs/2, Ws/2): four 3×3 convs (the third with stride 2), each
-    followed by ReLU then GroupNorm(32). Names ``net.{0,2,3,5,6,8,9,11}``."""
+    followed by ReLU then GroupNorm(32). Names ``net.{0,2,3,5,6,8,9,11}``.
 
-    def __init__(self, in_channels: int = 1024, mid_channels: int = 1024, out_channels: int = 1024):
+    Args:
+        conv_impl: ``"auto"``: the stride-1 convs as Winograd F(4×4, 3×3) (:mod:`.winograd`, 2.25× fewer
+            multiplications) on the CPU in float32 when no gradient is needed and the convs are wide
+            (≥ :attr:`WINOGRAD_MIN_CHANNELS`), the direct conv otherwise (training, CUDA, bf16, tiny
+            models); ``"direct"``: always the direct conv (oneDNN / cuDNN).
+    """
+
+    CONV_IMPLS = ("auto", "direct")
+    WINOGRAD_MIN_CHANNELS = 256  # below, the tile transforms cost more than the products save
+
+    def __init__(self, in_channels: int = 1024, mid_channels: int = 1024, out_channels: int = 1024,
+                 conv_impl: str = "auto"):  # fmt: skip
         super().__init__()
+        if conv_impl not in self.CONV_IMPLS:
+            raise InputError(f"DownBlock conv_impl must be one of {self.CONV_IMPLS}, got {conv_impl!r}")
+        self.conv_impl = conv_impl
 
         def unit(cin: int, cout: int, stride: int) -> list[nn.Module]:
             return [nn.Conv2d(cin, cout, 3, stride=stride, padding=1), nn.ReLU(), nn.GroupNorm(32, cout)]
@@ -63,9 +78,28 @@ class DownBlock(nn.Module):
             *unit(out_channels, out_channels, 1),
         )
 
+    def _use_winograd(self, x: torch.Tensor) -> bool:
+        if self.conv_impl == "direct" or x.device.type != "cpu" or x.dtype != torch.float32:
+            return False
+        if min(self.net[0].in_channels, self.net[0].out_channels) < self.WINOGRAD_MIN_CHANNELS:
+            return False
+        return not torch.is_grad_enabled() or not (x.requires_grad or self.net[0].weight.requires_grad)
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(N, C_in, Hs, Ws) -> (N, C_out, ⌈Hs/2⌉, ⌈Ws/2⌉)."""
-        return self.net(x)
+        if not self._use_winograd(x):
+            if x.device.type == "cpu":
+                # oneDNN's 3x3 convs and GroupNorm run ~25% faster on contiguous NCHW than on a
+                # channels-last view on the CPU (1024 channels, AVX2; same numbers to 1e-5 relative)
+                x = x.contiguous()
+            return self.net(x)
+        # the Winograd tiles are read channels-last: a channels-last view (the back-end's) needs no copy
+        for layer in self.net:
+            if isinstance(layer, nn.Conv2d) and layer.stride == (1, 1):
+                x = winograd_conv3x3(x, transform_weight(layer.weight, m=4), layer.bias, m=4)
+            else:
+                x = layer(x)
+        return x
 
 
 def resize_grid(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
@@ -134,6 +168,7 @@ class BackEnd(ZeroConvInjection, nn.Module):
             ``in_channels = out_dim``).
         patch_size: front-end patch size (the point grid is H / (patch_size / 2)).
         chunk_size: points per KNN chunk.
+        downblock_conv_impl: :class:`DownBlock` ``conv_impl`` (same numbers to 1e-5; "direct" for oneDNN's).
         hash_base: accepted for parity with the reference signature; unused there too.
     """
 
@@ -151,6 +186,7 @@ class BackEnd(ZeroConvInjection, nn.Module):
         patch_size: int = 14,
         chunk_size: int = 50_000,
         hash_base: int = 1024,
+        downblock_conv_impl: str = "auto",
     ):
         super().__init__()
         self.register_buffer("interp_v2", torch.tensor(bool(interp_v2), dtype=torch.bool))
@@ -163,7 +199,7 @@ class BackEnd(ZeroConvInjection, nn.Module):
         cfg = {"in_channels": out_dim, **dict(ptv3 or {})}
         self.point_transformer = PointTransformerV3(**cfg)
         ptv3_out = cfg.get("dec_channels", (1024,))[0] if not cfg.get("cls_mode") else cfg["enc_channels"][-1]
-        self.downsample = DownBlock(ptv3_out, token_dim, token_dim)
+        self.downsample = DownBlock(ptv3_out, token_dim, token_dim, conv_impl=downblock_conv_impl)
         self._add_injection(token_dim, depth, zero_conv)
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,
@@ -253,9 +289,5 @@ class BackEnd(ZeroConvInjection, nn.Module):
         pts, feat = self.point_features(enc, dec, world_points)
         B, S, Hs, Ws, C = feat.shape
         out = self(pts.reshape(B, -1, 3), feat.reshape(B, -1, C), order_perms=order_perms)
-        out = out.reshape(B * S, Hs, Ws, -1).permute(0, 3, 1, 2)
-        if out.device.type == "cpu":
-            # oneDNN's 3x3 convs and GroupNorm run ~25% faster on contiguous NCHW than on this
-            # channels-last view on the CPU (1024 channels, AVX2; same numbers to 1e-5 relative)
-            out = out.contiguous()
+        out = out.reshape(B * S, Hs, Ws, -1).permute(0, 3, 1, 2)  # a channels-last view
         return self.downsample(out.to(self.downsample.net[0].weight.dtype))
