@@ -54,6 +54,9 @@ def _children_cpu_s() -> float:
 def _time(tree: Path, args: list[str]) -> tuple[float, float]:
     """(wall seconds, CPU seconds) of one fresh process."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tree / "src"), str(tree)]), OMP_NUM_THREADS="1")
+    # Python's default: bytecode cached in __pycache__ (a sandbox may set PYTHONDONTWRITEBYTECODE, which
+    # recompiles every project module on every start: ~0.1 s here); an untimed first run writes it
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     c0, t0 = _children_cpu_s(), time.perf_counter()
     proc = subprocess.run([sys.executable, *args], cwd=tree, env=env, capture_output=True, text=True)
     dt, cpu = time.perf_counter() - t0, _children_cpu_s() - c0
@@ -77,6 +80,9 @@ def main() -> None:
         cmds = _commands(seq, seq / "groundtruth.txt", Path(tmp) / "runs")
         trees = {"ours": HERE, **({"baseline": a.baseline.resolve()} if a.baseline else {})}
         times: dict[str, dict[str, list[tuple[float, float]]]] = {k: {n: [] for n in cmds} for k in trees}
+        for args in cmds.values():  # untimed: writes the bytecode cache, warms the page cache
+            for tree in trees.values():
+                _time(tree, args)
         for _ in range(a.repeats):
             for name, args in cmds.items():
                 for label, tree in trees.items():  # alternate: both see the same load

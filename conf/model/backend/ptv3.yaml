@@ -9,6 +9,7 @@ voxel_size: 0.01      # in the front-end's normalised space
 interp_v2: false      # the released checkpoint uses v1 (voxel coordinates without the bbox offset)
 zero_conv: true       # false: residual injections ("w/o zero conv" ablation)
 patch_size: 14
+point_grid_factor: 2  # points per patch side (2: the released H/7 x W/7 grid; 4, 8: denser, same parameters)
 chunk_size: 50000     # points per KNN chunk
 downblock_conv_impl: auto  # auto: Winograd F(4x4,3x3) in CPU fp32 inference (>= 256 channels) | direct
 ptv3:

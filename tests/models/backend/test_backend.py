@@ -95,3 +95,25 @@ def test_injections_start_at_zero_and_shapes(ptv3_cfg: dict) -> None:
         in_dim=32, out_dim=16, token_dim=32, depth=2, zero_conv=False, ptv3=ptv3_cfg["backbone_cfg"]
     )
     assert residual.pre_injection(vfa, B).abs().sum() > 0
+
+
+@pytest.mark.parametrize("factor", [4, 8])
+def test_denser_point_grid_same_parameters(ptv3_cfg: dict, factor: int) -> None:
+    """point_grid_factor: f points per patch side, reduced by f in the DownBlock; the state dict is the
+    released layout whatever f is (so one checkpoint loads at every factor)."""
+    torch.manual_seed(0)
+    dense = _tiny_backend(ptv3_cfg, voxel_size=0.2, point_grid_factor=factor)
+    plain = _tiny_backend(ptv3_cfg, voxel_size=0.2)
+    shapes = {k: v.shape for k, v in plain.state_dict().items()}
+    assert {k: v.shape for k, v in dense.state_dict().items()} == shapes
+    dense.load_state_dict(plain.state_dict())
+    B, S, H, W = 1, 2, 28, 42  # patch grid 2 x 3
+    enc, dec, pts = torch.randn(B, S, 6, 8), torch.randn(B, S, 6, 24), torch.randn(B, S, H, W, 3)
+    p, f = dense.point_features(enc, dec, pts)
+    assert p.shape == (B, S, 2 * factor, 3 * factor, 3) and f.shape[:4] == p.shape[:4]
+    with torch.no_grad():
+        vfa = dense.voxel_feature_map(enc, dec, pts)
+        assert vfa.shape == (B * S, 32, 2, 3)
+        assert not torch.allclose(vfa, plain.voxel_feature_map(enc, dec, pts))  # it does see more points
+    with pytest.raises(Exception, match="factor"):
+        _tiny_backend(ptv3_cfg, point_grid_factor=3)

@@ -48,10 +48,12 @@ class ZeroConvBlock(nn.Module):
 
 
 class DownBlock(nn.Module):
-    """Point grid (Hs, Ws) → patch grid (Hs/2, Ws/2): four 3×3 convs (the third with stride 2), each
-    followed by ReLU then GroupNorm(32). Names ``net.{0,2,3,5,6,8,9,11}``.
+    """Point grid (Hs, Ws) → patch grid (Hs/f, Ws/f): four 3×3 convs, each followed by ReLU then
+    GroupNorm(32). Names ``net.{0,2,3,5,6,8,9,11}``.
 
     Args:
+        factor: points per patch side ``f`` (2, the released model: the third conv has stride 2; 4: the
+            second and third; 8: the last three). The parameters are the same for every factor.
         conv_impl: ``"auto"``: the stride-1 convs as Winograd F(4×4, 3×3) (:mod:`.winograd`, 2.25× fewer
             multiplications) on the CPU in float32 when no gradient is needed and the convs are wide
             (≥ :attr:`WINOGRAD_MIN_CHANNELS`), the direct conv otherwise (training, CUDA, bf16, tiny
@@ -59,23 +61,28 @@ class DownBlock(nn.Module):
     """
 
     CONV_IMPLS = ("auto", "direct")
+    STRIDES = {2: (1, 1, 2, 1), 4: (1, 2, 2, 1), 8: (1, 2, 2, 2)}
     WINOGRAD_MIN_CHANNELS = 256  # below, the tile transforms cost more than the products save
 
     def __init__(self, in_channels: int = 1024, mid_channels: int = 1024, out_channels: int = 1024,
-                 conv_impl: str = "auto"):  # fmt: skip
+                 conv_impl: str = "auto", factor: int = 2):  # fmt: skip
         super().__init__()
         if conv_impl not in self.CONV_IMPLS:
             raise InputError(f"DownBlock conv_impl must be one of {self.CONV_IMPLS}, got {conv_impl!r}")
-        self.conv_impl = conv_impl
+        if factor not in self.STRIDES:
+            raise InputError(f"DownBlock factor (points per patch side) must be one of {list(self.STRIDES)}, "
+                             f"got {factor!r}")  # fmt: skip
+        self.conv_impl, self.factor = conv_impl, factor
+        s0, s1, s2, s3 = self.STRIDES[factor]
 
         def unit(cin: int, cout: int, stride: int) -> list[nn.Module]:
             return [nn.Conv2d(cin, cout, 3, stride=stride, padding=1), nn.ReLU(), nn.GroupNorm(32, cout)]
 
         self.net = nn.Sequential(
-            *unit(in_channels, mid_channels, 1),
-            *unit(mid_channels, mid_channels, 1),
-            *unit(mid_channels, out_channels, 2),
-            *unit(out_channels, out_channels, 1),
+            *unit(in_channels, mid_channels, s0),
+            *unit(mid_channels, mid_channels, s1),
+            *unit(mid_channels, out_channels, s2),
+            *unit(out_channels, out_channels, s3),
         )
 
     def _use_winograd(self, x: torch.Tensor) -> bool:
@@ -86,7 +93,7 @@ class DownBlock(nn.Module):
         return not torch.is_grad_enabled() or not (x.requires_grad or self.net[0].weight.requires_grad)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(N, C_in, Hs, Ws) -> (N, C_out, ⌈Hs/2⌉, ⌈Ws/2⌉)."""
+        """(N, C_in, Hs, Ws) -> (N, C_out, Hs/f, Ws/f) (each stride-2 conv rounds up)."""
         if not self._use_winograd(x):
             if x.device.type == "cpu":
                 # oneDNN's 3x3 convs and GroupNorm run ~25% faster on contiguous NCHW than on a
@@ -166,7 +173,10 @@ class BackEnd(ZeroConvInjection, nn.Module):
         zero_conv: zero-initialised injections (``False``: residual injections, the ablation).
         ptv3: PointTransformerV3 keyword arguments (defaults: the released configuration, with
             ``in_channels = out_dim``).
-        patch_size: front-end patch size (the point grid is H / (patch_size / 2)).
+        patch_size: front-end patch size.
+        point_grid_factor: points per patch side ``f``: the back-end's point grid is ``(f·H/p, f·W/p)``
+            (released: 2, i.e. H/7 × W/7 for p = 14) and the DownBlock reduces it by ``f``. A denser grid
+            gives the back-end more points a frame (an ablation setting; the parameters do not change).
         chunk_size: points per KNN chunk.
         downblock_conv_impl: :class:`DownBlock` ``conv_impl`` (same numbers to 1e-5; "direct" for oneDNN's).
         hash_base: accepted for parity with the reference signature; unused there too.
@@ -187,6 +197,7 @@ class BackEnd(ZeroConvInjection, nn.Module):
         chunk_size: int = 50_000,
         hash_base: int = 1024,
         downblock_conv_impl: str = "auto",
+        point_grid_factor: int = 2,
     ):
         super().__init__()
         self.register_buffer("interp_v2", torch.tensor(bool(interp_v2), dtype=torch.bool))
@@ -199,7 +210,9 @@ class BackEnd(ZeroConvInjection, nn.Module):
         cfg = {"in_channels": out_dim, **dict(ptv3 or {})}
         self.point_transformer = PointTransformerV3(**cfg)
         ptv3_out = cfg.get("dec_channels", (1024,))[0] if not cfg.get("cls_mode") else cfg["enc_channels"][-1]
-        self.downsample = DownBlock(ptv3_out, token_dim, token_dim, conv_impl=downblock_conv_impl)
+        self.downsample = DownBlock(ptv3_out, token_dim, token_dim, conv_impl=downblock_conv_impl,
+                                    factor=point_grid_factor)  # fmt: skip
+        self.point_grid_factor = point_grid_factor
         self._add_injection(token_dim, depth, zero_conv)
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,
@@ -260,7 +273,7 @@ class BackEnd(ZeroConvInjection, nn.Module):
     def point_features(
         self, enc: torch.Tensor, dec: torch.Tensor, world_points: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Per-point positions and features on the (H / (p/2), W / (p/2)) grid, both detached.
+        """Per-point positions and features on the (f·H/p, f·W/p) grid, both detached.
 
         Args:
             enc: (B, S, P', C_enc) patch tokens that entered the decoder.
@@ -274,7 +287,7 @@ class BackEnd(ZeroConvInjection, nn.Module):
         h, w = H // self.patch_size, W // self.patch_size
         feat = torch.cat([enc, dec], dim=-1).detach().reshape(B, S, h, w, -1)
         feat = self.aligner(feat)
-        size = (H // (self.patch_size // 2), W // (self.patch_size // 2))
+        size = (h * self.point_grid_factor, w * self.point_grid_factor)
         pts = resize_grid(world_points.detach(), size)
         return pts, resize_grid(feat, size)
 
