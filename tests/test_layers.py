@@ -1,7 +1,7 @@
 """The import graph holds the layers of docs/architecture.md: every import (lazy ones inside functions too)
 points to a lower layer, never up or sideways, except the one sideways edge named below.
 
-    cli -> pipelines / training / evaluation -> models / data / metrics -> geometry / io -> utils -> errors
+    cli -> pipelines / training / evaluation -> models / data / metrics -> io -> geometry -> utils -> errors
 
 Parsed with ``ast`` (nothing is imported), so a new upward import fails here with its file and line.
 """
@@ -20,7 +20,8 @@ SRC = ROOT / "src" / "amb3r"
 LAYERS: list[set[str]] = [
     {"errors", "__init__"},
     {"utils"},
-    {"geometry", "io"},
+    {"geometry"},
+    {"io"},  # file formats use geometry's rotation conversions (COLMAP and TUM store quaternions)
     {"models", "data", "metrics"},
     {"pipelines", "training", "evaluation"},
     {"cli"},
