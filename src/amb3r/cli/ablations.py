@@ -19,12 +19,12 @@ Stages (each kept in ``--out``; a rerun skips the finished ones and says so):
    each the mean over scenes with a 95 % scene-bootstrap interval, and the paired relative change against
    the front-end alone) and ``curves.png`` (validation curves per variant; ``curves.json`` always).
 
-``--size`` picks the preset (``tiny``: the test's seconds-long run; ``small``: ~30 minutes on a quarter
-of a busy core, the size measured in docs/ablations.md; ``full``: estimated ~60 minutes on 2 idle cores,
-not measured). Every preset field can be overridden with ``--set KEY=VALUE``, ``--sweep-override``
-passes extra Hydra overrides to every sweep job (e.g. ``model.backend.voxel_size=0.1``) and ``--only``
-runs a subset of the variants (with ``backend_3d``). The reference defaults stay in the experiment
-configs.
+``--size`` picks the preset (``tiny``: the test's seconds-long run; ``small``: 7.7 minutes on 2 idle
+cores with ``--threads 2``, ~30 on a quarter of a busy core (docs/ablations.md); ``full``: ~60 minutes on
+2 idle cores, estimated from the small run's stages, not measured). Every preset field can be
+overridden with ``--set KEY=VALUE``, ``--sweep-override`` passes extra Hydra overrides to every sweep
+job (e.g. ``model.backend.voxel_size=0.1``) and ``--only`` runs a subset of the variants (with
+``backend_3d``). The reference defaults stay in the experiment configs.
 """
 
 from __future__ import annotations
