@@ -61,6 +61,9 @@ def test_downblock_paths() -> None:
     torch.testing.assert_close(out, block.net(x), rtol=0, atol=0)
     out.sum().backward()
     assert x.grad is not None
+    # under CPU autocast (bf16 products) the direct conv runs
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        assert not block._use_winograd(x.detach())
     # narrow (tiny) blocks keep the direct conv
     with torch.no_grad():
         assert not DownBlock(32, 32, 32)._use_winograd(torch.randn(1, 32, 8, 8))

@@ -55,9 +55,9 @@ class DownBlock(nn.Module):
         factor: points per patch side ``f`` (2, the released model: the third conv has stride 2; 4: the
             second and third; 8: the last three). The parameters are the same for every factor.
         conv_impl: ``"auto"``: the stride-1 convs as Winograd F(4×4, 3×3) (:mod:`.winograd`, 2.25× fewer
-            multiplications) on the CPU in float32 when no gradient is needed and the convs are wide
-            (≥ :attr:`WINOGRAD_MIN_CHANNELS`), the direct conv otherwise (training, CUDA, bf16, tiny
-            models); ``"direct"``: always the direct conv (oneDNN / cuDNN).
+            multiplications) on the CPU in float32 (no autocast) when no gradient is needed and the convs
+            are wide (≥ :attr:`WINOGRAD_MIN_CHANNELS`), the direct conv otherwise (training, CUDA, bf16,
+            tiny models); ``"direct"``: always the direct conv (oneDNN / cuDNN).
     """
 
     CONV_IMPLS = ("auto", "direct")
@@ -87,6 +87,8 @@ class DownBlock(nn.Module):
 
     def _use_winograd(self, x: torch.Tensor) -> bool:
         if self.conv_impl == "direct" or x.device.type != "cpu" or x.dtype != torch.float32:
+            return False
+        if torch.is_autocast_enabled("cpu"):  # bf16 products would amplify the tile transforms' rounding
             return False
         if min(self.net[0].in_channels, self.net[0].out_channels) < self.WINOGRAD_MIN_CHANNELS:
             return False
