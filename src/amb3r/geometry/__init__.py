@@ -11,8 +11,7 @@ torch function imports its module.
 
 from __future__ import annotations
 
-from importlib import import_module
-from typing import Any
+from amb3r.utils.lazy import lazy_exports
 
 # public name -> module of this package that defines it
 _EXPORTS: dict[str, str] = {
@@ -61,14 +60,4 @@ _EXPORTS: dict[str, str] = {
 __all__ = list(_EXPORTS)
 
 
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value  # later look-ups skip this function
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, globals(), _EXPORTS)

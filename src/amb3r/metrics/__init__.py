@@ -12,8 +12,7 @@ ATE tool do not import SciPy's spatial package (the KD-tree of :mod:`.recon`) no
 
 from __future__ import annotations
 
-from importlib import import_module
-from typing import Any
+from amb3r.utils.lazy import lazy_exports
 
 # public name -> module of this package that defines it
 _EXPORTS: dict[str, str] = {
@@ -44,14 +43,4 @@ _EXPORTS: dict[str, str] = {
 __all__ = list(_EXPORTS)
 
 
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, globals(), _EXPORTS)
