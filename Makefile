@@ -35,8 +35,14 @@ browser:
 lint: $(STAMP)
 	$(BIN)/ruff check src tests data_prep benchmarks
 
+# Two pytest-xdist workers by default: the suite is mostly single-threaded (tiny models, subprocesses), so
+# two workers on two cores take ~8 instead of ~12.5 minutes. A file's tests stay on one worker
+# (--dist loadfile) so its module/session fixtures (the fitted tiny front-end, the shards) are built once.
+# PYTEST_WORKERS=0 runs it serially; PYTEST_ARGS adds pytest options (e.g. "-k vo").
+PYTEST_WORKERS ?= 2
+PYTEST_ARGS ?=
 pytest: $(STAMP) browser
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q -n $(PYTEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
 
 test: lint pytest
 
