@@ -34,3 +34,6 @@ log_frontend_loss: true
 # VGGT weights for the frozen front-end (VGGT-1B's VGGT.pt or a task=frontend export); referenced by the
 # run's checkpoints, not copied. null: whatever the model config loads (model.frontend.checkpoint)
 frontend_checkpoint: null
+# the point map the back-end voxelises: prediction (the model) or ground_truth (an oracle diagnostic, the
+# batch's normalised ground-truth points where valid: the back-end's upper bound, docs/ablations.md)
+backend_input: prediction

@@ -78,6 +78,22 @@ def test_ablations_end_to_end_and_resume(tmp_path) -> None:
     third = _run("--size", "tiny", "--out", str(out), "--set", "eval_samples=8")
     assert third.returncode == 2 and third.stderr.strip().startswith("error:")
 
+    # a follow-up in its own folder on the same data and front-end (linked: stages 1-2 skipped), one
+    # variant, one sweep override: the ground-truth-input oracle (H6 in docs/ablations.md)
+    follow = tmp_path / "oracle"
+    follow.mkdir()
+    for stage in ("data", "frontend"):
+        (follow / stage).symlink_to(out / stage)
+    oracle = _run("--size", "tiny", "--out", str(follow), "--threads", "1", "--only", "backend_3d",
+                  "--sweep-override", "task.backend_input=ground_truth")  # fmt: skip
+    assert oracle.returncode == 0, (oracle.stdout + oracle.stderr)[-3000:]
+    assert "2/5 frontend: finished before, skipped" in oracle.stdout and oracle.stdout.count("sweep job") == 1
+    run_cfg = (follow / "sweep" / VARIANTS["backend_3d"] / ".hydra" / "config.yaml").read_text()
+    assert "backend_input: ground_truth" in run_cfg
+    res_o = json.loads((follow / "results.json").read_text())
+    assert list(res_o["rows"]) == ["frontend", "backend_3d"]
+    assert res_o["rows"]["frontend"]["metrics"] == res["rows"]["frontend"]["metrics"]  # the same front-end
+
 
 def test_ablations_bad_settings_and_help() -> None:
     bad = _run("--size", "tiny", "--set", "nope=1")

@@ -356,10 +356,14 @@ def evaluate_variant(row: str, out: Path, cfg: dict[str, Any], data_dir: Path) -
 
     from amb3r.models import build
     from amb3r.training.metrics import batch_metrics
+    from amb3r.training.modules import ground_truth_backend_points
 
     run = _variant_dir(out, row)
     summary = json.loads((run / "summary.json").read_text())
-    mcfg = OmegaConf.load(run / ".hydra" / "config.yaml").model
+    run_cfg = OmegaConf.load(run / ".hydra" / "config.yaml")
+    mcfg = run_cfg.model
+    # a back-end trained on the ground-truth points (the oracle diagnostic) is evaluated on them too
+    oracle_input = run_cfg.task.get("backend_input", "prediction") == "ground_truth"
     if summary["task"] == "frontend":
         mcfg.frontend.checkpoint = summary["export"]
     else:
@@ -372,7 +376,8 @@ def evaluate_variant(row: str, out: Path, cfg: dict[str, Any], data_dir: Path) -
     final: list[dict[str, float]] = []
     with torch.no_grad():
         for batch in _eval_set(cfg, data_dir):
-            preds = model(batch["images"])
+            points = ground_truth_backend_points(batch) if oracle_input else None
+            preds = model(batch["images"], backend_points=points)
             scenes.extend(str(s) for s in batch["scene"])
             front.extend(batch_metrics(preds[0], batch))
             final.extend(batch_metrics(preds[-1], batch))

@@ -30,7 +30,7 @@ head with it (scale-head training); ``metric_scale=`` overrides the model's sett
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -264,6 +264,7 @@ class AMB3R(nn.Module):
         *,
         metric_scale: bool | None = None,
         grad: str = "all",
+        backend_points: Callable[[Mapping[str, Any]], torch.Tensor] | None = None,
     ) -> list[dict[str, Any]]:
         """Images (B, S, 3, H, W) in [0, 1] -> ``[front-end prediction, back-end prediction, ...]``.
 
@@ -277,6 +278,10 @@ class AMB3R(nn.Module):
                 ``all``; ``backend``: the front-end pass runs without autograd (back-end training);
                 ``scale_head``: every pass runs without autograd, then the scale head with it on every
                 prediction (scale-head training; implies ``metric_scale``).
+            backend_points: the point map (B, S, H, W, 3) each back-end pass voxelises, as a function of
+                the prediction it refines (default: that prediction's ``world_points``). A diagnostic
+                hook: the ground-truth points give the back-end's upper bound (``BackendModule``'s
+                ``backend_input: ground_truth``); features and tokens stay the prediction's.
         """
         if grad not in GRAD_MODES:
             raise InputError(f"AMB3R.forward: grad must be one of {GRAD_MODES}, got {grad!r}")
@@ -289,7 +294,10 @@ class AMB3R(nn.Module):
         if self.backend is not None:
             with torch.no_grad() if head_after else contextlib.nullcontext():
                 for _ in range(iters):
-                    preds.append(self.run_backend(state, preds[-1], order_perms, metric))
+                    src = preds[-1]
+                    if backend_points is not None:
+                        src = {**src, "world_points": backend_points(src)}
+                    preds.append(self.run_backend(state, src, order_perms, metric))
         if head_after:
             for p in preds:
                 self.add_metric_scale(p)

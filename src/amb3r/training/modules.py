@@ -17,7 +17,7 @@ from __future__ import annotations
 import logging
 import math
 import random
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -272,6 +272,22 @@ class FrontendModule(_TrainingModule):
 # ==================================================================================================
 
 
+BACKEND_INPUTS = ("prediction", "ground_truth")
+
+
+def ground_truth_backend_points(batch: Mapping[str, Any]) -> Callable[[Mapping[str, Any]], torch.Tensor]:
+    """``AMB3R.forward``'s ``backend_points`` for the oracle-input diagnostic: the batch's normalised
+    ground-truth ``world_points`` (B, S, H, W, 3) where ``valid_mask``, the prediction's elsewhere (the
+    front-end is trained on the same normalisation, so both live in one frame and scale)."""
+    gt, valid = batch["world_points"], batch["valid_mask"].to(torch.bool)[..., None]
+
+    def points(pred: Mapping[str, Any]) -> torch.Tensor:
+        own = pred["world_points"]
+        return torch.where(valid, gt.to(own.dtype), own)
+
+    return points
+
+
 class BackendModule(_TrainingModule):
     """Trains AMB3R's back-end with the front-end frozen (eval mode, no gradients, optionally bf16).
 
@@ -292,6 +308,10 @@ class BackendModule(_TrainingModule):
         frontend_checkpoint: VGGT weights loaded (strictly) into the frozen front-end, e.g. VGGT-1B's
             ``VGGT.pt`` or a ``task=frontend`` export; the run's checkpoints reference this file instead of
             copying the front-end. ``None``: the model's own front-end weights (its config's checkpoint).
+        backend_input: the point map the back-end voxelises: ``prediction`` (the front-end's, the model)
+            or ``ground_truth`` (an oracle diagnostic, not a model: the batch's normalised ground-truth
+            points where valid, the prediction's elsewhere; an upper bound on what better geometry in
+            the back-end's input can give through the injection path, docs/ablations.md).
     """
 
     trained_prefixes = ("model.backend.",)
@@ -308,7 +328,12 @@ class BackendModule(_TrainingModule):
         iters: int = 1,
         log_frontend_loss: bool = True,
         frontend_checkpoint: str | None = None,
+        backend_input: str = "prediction",
     ):
+        if backend_input not in BACKEND_INPUTS:
+            raise InputError(
+                f"BackendModule: backend_input must be one of {BACKEND_INPUTS}, got {backend_input!r}"
+            )
         if getattr(model, "backend", None) is None:
             raise InputError(
                 "BackendModule needs an AMB3R model with a back-end (model=amb3r or amb3r_tiny); "
@@ -319,6 +344,7 @@ class BackendModule(_TrainingModule):
         self.iters = int(iters)
         self.log_frontend_loss = log_frontend_loss
         self.frontend_checkpoint = frontend_checkpoint
+        self.backend_input = backend_input
         if frontend_checkpoint is not None:
             from amb3r.models.vggt.model import load_vggt_weights
 
@@ -340,13 +366,19 @@ class BackendModule(_TrainingModule):
         elif precision and str(precision) not in ("fp32", "float32"):
             log.info("BackendModule: frontend_precision=%s applies on a GPU only; keeping float32", precision)
 
-    def forward(self, images: torch.Tensor) -> list[dict[str, Any]]:
+    def forward(self, images: torch.Tensor, batch: Mapping[str, Any] | None = None) -> list[dict[str, Any]]:
         """Front-end without gradients, then ``iters`` back-end passes (with gradients when training);
-        the reference trains with ``metric_scale`` off: the scale head is neither evaluated nor trained."""
-        return self.model(images, iters=self.iters, metric_scale=False, grad="backend")
+        the reference trains with ``metric_scale`` off: the scale head is neither evaluated nor trained.
+        ``batch`` gives the ground truth for ``backend_input: ground_truth``."""
+        points = None
+        if self.backend_input == "ground_truth":
+            if batch is None:
+                raise InputError("BackendModule: backend_input=ground_truth needs the batch's ground truth")
+            points = ground_truth_backend_points(batch)
+        return self.model(images, iters=self.iters, metric_scale=False, grad="backend", backend_points=points)
 
     def compute_loss(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        preds = self(batch["images"])
+        preds = self(batch["images"], batch)
         loss, terms = mean_over_iterations(self.criterion, preds, batch)
         out = dict(terms[-1])
         if self.log_frontend_loss:
@@ -357,7 +389,7 @@ class BackendModule(_TrainingModule):
         return loss, out
 
     def validation_predictions(self, batch: Mapping[str, Any]) -> dict[str, Mapping[str, Any]]:
-        preds = self(batch["images"])
+        preds = self(batch["images"], batch)
         return {"frontend": preds[0], "backend": preds[-1]}
 
     def loss_of_predictions(self, preds, batch):
