@@ -55,10 +55,15 @@ def test_ablations_end_to_end_and_resume(tmp_path) -> None:
     table = (out / "table.md").read_text()
     tables = [[ln for ln in block.splitlines() if ln.startswith("| ")] for block in table.split("\n\n")]
     tables = [t for t in tables if t]
-    assert len(tables) == 2
+    assert len(tables) == 3
     assert [ln.split("|")[1].strip() for ln in tables[0][1:]] == list(ROWS)
     assert [ln.split("|")[1].strip() for ln in tables[1][1:]] == list(ROWS[1:])
     assert all(len(ln.split("|")) == len(COLUMNS) + 3 for t in tables for ln in t)
+    # the third: the change within each scene type, every type of the test samples, every variant
+    kinds = res["by_scene_type"]
+    assert kinds and sum(k["samples"] for k in kinds.values()) == res["eval_samples"]
+    assert all(set(k["change_vs_frontend"]) == set(VARIANTS) for k in kinds.values())
+    assert len(tables[2]) == 1 + len(kinds) * len(VARIANTS)
 
     # resume: everything finished is kept; one variant removed is trained again, alone
     kept = {r: (out / "sweep" / VARIANTS[r] / "summary.json").stat().st_mtime_ns for r in VARIANTS}

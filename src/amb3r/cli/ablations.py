@@ -372,6 +372,7 @@ def evaluate_variant(row: str, out: Path, cfg: dict[str, Any], data_dir: Path) -
     model.metric_scale = False
     model.eval()
     scenes: list[str] = []
+    scene_types: list[str] = []
     front: list[dict[str, float]] = []
     final: list[dict[str, float]] = []
     with torch.no_grad():
@@ -379,9 +380,10 @@ def evaluate_variant(row: str, out: Path, cfg: dict[str, Any], data_dir: Path) -
             points = ground_truth_backend_points(batch) if oracle_input else None
             preds = model(batch["images"], backend_points=points)
             scenes.extend(str(s) for s in batch["scene"])
+            scene_types.extend(str(t) for t in batch["scene_type"])
             front.extend(batch_metrics(preds[0], batch))
             final.extend(batch_metrics(preds[-1], batch))
-    return {"row": row, "scenes": scenes, "frontend": front, "final": final}
+    return {"row": row, "scenes": scenes, "scene_types": scene_types, "frontend": front, "final": final}
 
 
 def stage_eval(
@@ -426,7 +428,36 @@ def summarise(evals: dict[str, dict[str, Any]], rounds: int) -> dict[str, Any]:
                 rows[row]["change_vs_frontend"][col] = paired_relative_bootstrap(
                     base, vals, scenes, rounds=rounds
                 )
-    return {"rows": rows, "eval_samples": len(scenes), "eval_scenes": len(set(scenes))}
+    return {"rows": rows, "eval_samples": len(scenes), "eval_scenes": len(set(scenes)),
+            "by_scene_type": by_scene_type(evals, rounds)}  # fmt: skip
+
+
+def by_scene_type(evals: dict[str, dict[str, Any]], rounds: int) -> dict[str, Any] | None:
+    """The paired change against the front-end alone within each scene type (indoor, object, ...):
+    ``{type: {"samples", "scenes", "frontend": {col: mean}, "change_vs_frontend": {row: {col: ...}}}}``.
+    None for eval files written before scene types were recorded (delete ``eval/`` to re-evaluate)."""
+    from amb3r.metrics.bootstrap import paired_relative_bootstrap, scene_bootstrap
+
+    types = evals["backend_3d"].get("scene_types")
+    if not types or any(e.get("scene_types") != types for e in evals.values()):
+        return None
+    scenes = evals["backend_3d"]["scenes"]
+    out: dict[str, Any] = {}
+    for kind in sorted(set(types)):
+        idx = [i for i, t in enumerate(types) if t == kind]
+        sc = [scenes[i] for i in idx]
+        entry: dict[str, Any] = {"samples": len(idx), "scenes": len(set(sc)), "frontend": {},
+                                 "change_vs_frontend": {}}  # fmt: skip
+        for col in COLUMNS:
+            base = [_row_values(evals, "frontend", col)[i] for i in idx]
+            entry["frontend"][col] = scene_bootstrap(base, sc, rounds=rounds)["mean"]
+            for row in evals:
+                vals = [_row_values(evals, row, col)[i] for i in idx]
+                entry["change_vs_frontend"].setdefault(row, {})[col] = paired_relative_bootstrap(
+                    base, vals, sc, rounds=rounds
+                )
+        out[kind] = entry
+    return out
 
 
 def _fmt(x: float, digits: int = 4) -> str:
@@ -460,16 +491,31 @@ def format_table(res: dict[str, Any]) -> str:
         sep,
     ]
     for row in rows[1:]:
-        cells = []
-        for c in COLUMNS:
-            d = res["rows"][row]["change_vs_frontend"][c]
-            star = "*" if math.isfinite(d["lo"]) and (d["lo"] > 0 or d["hi"] < 0) else ""
-            cells.append(
-                f"{_fmt(100 * d['mean'], 1)}{star} [{_fmt(100 * d['lo'], 1)}, {_fmt(100 * d['hi'], 1)}]"
-            )
-        lines.append(f"| {row} | " + " | ".join(cells) + " |")
+        change = res["rows"][row]["change_vs_frontend"]
+        lines.append(f"| {row} | " + " | ".join(_change(change[c]) for c in COLUMNS) + " |")
+    kinds = res.get("by_scene_type")
+    if kinds:
+        lines += [
+            "",
+            "The same change within each scene type (the interval resamples that type's scenes):",
+            "",
+            "| scene type / row | " + " | ".join(LABELS[c] for c in COLUMNS) + " |",
+            sep,
+        ]
+        for kind, e in kinds.items():
+            for row, change in e["change_vs_frontend"].items():
+                label = f"{kind} ({e['scenes']} scenes) / {row}"
+                lines.append(f"| {label} | " + " | ".join(_change(change[c]) for c in COLUMNS) + " |")
+    elif kinds is None:
+        lines += ["", "(No per-scene-type table: the eval files predate scene types; delete eval/ to redo.)"]
     lines += ["", *(f"- `{r}`: {ROW_NOTES[r]}" for r in rows)]
     return "\n".join(lines) + "\n"
+
+
+def _change(d: dict[str, float]) -> str:
+    """A relative change in % with its interval; * when the interval excludes zero."""
+    star = "*" if math.isfinite(d["lo"]) and (d["lo"] > 0 or d["hi"] < 0) else ""
+    return f"{_fmt(100 * d['mean'], 1)}{star} [{_fmt(100 * d['lo'], 1)}, {_fmt(100 * d['hi'], 1)}]"
 
 
 def read_curves(out: Path, variants: list[str]) -> dict[str, dict[str, list[float]]]:
