@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from amb3r.cli.ablations import COLUMNS, ROWS, VARIANTS
-from amb3r.metrics.bootstrap import paired_relative_bootstrap, scene_bootstrap
+from amb3r.metrics.bootstrap import paired_relative_bootstrap, paired_relative_by_group, scene_bootstrap
 
 REPO = Path(__file__).resolve().parents[2]
 ENV = dict(os.environ, OMP_NUM_THREADS="1", WANDB_MODE="offline")
@@ -130,3 +130,17 @@ def test_paired_relative_bootstrap_is_paired() -> None:
     r = paired_relative_bootstrap(list(base), list(rng.permutation(base)), scenes, rounds=500)
     assert r["lo"] < 0 < r["hi"]
     assert math.isnan(paired_relative_bootstrap([0.0, 0.0], [1.0, 1.0], ["a", "b"])["mean"])
+
+
+def test_paired_relative_by_group_is_the_paired_change_within_each_group() -> None:
+    rng = np.random.default_rng(1)
+    base = list(rng.uniform(0.5, 2.0, 20))
+    scenes = [f"s{i // 2}" for i in range(20)]  # 10 scenes of 2 samples
+    groups = ["object" if i < 10 else "indoor" for i in range(20)]  # scenes 0-4 / 5-9
+    other = [0.8 * b if g == "object" else b for b, g in zip(base, groups)]
+    by = paired_relative_by_group(base, other, scenes, groups, rounds=300)
+    assert list(by) == ["indoor", "object"] and by["object"]["scenes"] == by["indoor"]["scenes"] == 5
+    assert abs(by["object"]["mean"] + 0.2) < 1e-12 and abs(by["object"]["hi"] + 0.2) < 1e-9
+    assert by["indoor"]["mean"] == by["indoor"]["lo"] == by["indoor"]["hi"] == 0.0
+    whole = paired_relative_bootstrap(base, other, scenes, rounds=300)
+    assert by["object"]["mean"] < whole["mean"] < by["indoor"]["mean"]

@@ -26,6 +26,15 @@ def test_demo_runs_all_stages_and_writes_results(tmp_path) -> None:
         assert 0.0 <= report[row]["delta_1_25"] <= 1.0
     # the back-end row is a different prediction than the front-end's (its injections were trained)
     assert report["frontend"] != report["backend"]
+    # the change with its interval, over all scenes and per scene type of the held-out samples
+    change = report["change_vs_frontend"]
+    assert "all" in change and len(change) >= 2
+    for group in change.values():
+        assert set(group) == {"abs_rel", "delta_1_25", "pointmap_err", "metric_scale_err", "auc_30"}
+    d = change["all"]["abs_rel"]
+    want = (report["backend"]["abs_rel"] - report["frontend"]["abs_rel"]) / report["frontend"]["abs_rel"]
+    assert d["lo"] - 1e-9 <= d["mean"] <= d["hi"] + 1e-9 and abs(d["mean"] - want) < 1e-9  # one scene
+    assert "paired scene-bootstrap" in run.stdout
     stages = report["stages"]
     assert list(stages) == ["frontend", "backend", "scale_head"]
     assert all(s["global_step"] > 0 and Path(s["export"]).is_file() for s in stages.values())

@@ -436,7 +436,7 @@ def by_scene_type(evals: dict[str, dict[str, Any]], rounds: int) -> dict[str, An
     """The paired change against the front-end alone within each scene type (indoor, object, ...):
     ``{type: {"samples", "scenes", "frontend": {col: mean}, "change_vs_frontend": {row: {col: ...}}}}``.
     None for eval files written before scene types were recorded (delete ``eval/`` to re-evaluate)."""
-    from amb3r.metrics.bootstrap import paired_relative_bootstrap, scene_bootstrap
+    from amb3r.metrics.bootstrap import paired_relative_by_group, scene_bootstrap
 
     types = evals["backend_3d"].get("scene_types")
     if not types or any(e.get("scene_types") != types for e in evals.values()):
@@ -445,18 +445,18 @@ def by_scene_type(evals: dict[str, dict[str, Any]], rounds: int) -> dict[str, An
     out: dict[str, Any] = {}
     for kind in sorted(set(types)):
         idx = [i for i, t in enumerate(types) if t == kind]
-        sc = [scenes[i] for i in idx]
-        entry: dict[str, Any] = {"samples": len(idx), "scenes": len(set(sc)), "frontend": {},
-                                 "change_vs_frontend": {}}  # fmt: skip
-        for col in COLUMNS:
-            base = [_row_values(evals, "frontend", col)[i] for i in idx]
-            entry["frontend"][col] = scene_bootstrap(base, sc, rounds=rounds)["mean"]
-            for row in evals:
-                vals = [_row_values(evals, row, col)[i] for i in idx]
-                entry["change_vs_frontend"].setdefault(row, {})[col] = paired_relative_bootstrap(
-                    base, vals, sc, rounds=rounds
-                )
-        out[kind] = entry
+        out[kind] = {"samples": len(idx), "scenes": len({scenes[i] for i in idx}), "frontend": {},
+                     "change_vs_frontend": {row: {} for row in evals}}  # fmt: skip
+    for col in COLUMNS:
+        base = _row_values(evals, "frontend", col)
+        for kind, entry in out.items():
+            idx = [i for i, t in enumerate(types) if t == kind]
+            entry["frontend"][col] = scene_bootstrap([base[i] for i in idx], [scenes[i] for i in idx],
+                                                     rounds=rounds)["mean"]  # fmt: skip
+        for row in evals:
+            vals = _row_values(evals, row, col)
+            for kind, d in paired_relative_by_group(base, vals, scenes, types, rounds=rounds).items():
+                out[kind]["change_vs_frontend"][row][col] = d
     return out
 
 

@@ -5,7 +5,9 @@ On a CPU with no downloads: generate procedural synthetic shards, train the tiny
 (``task=scale_head``), then evaluate on held-out synthetic scenes and print front-end alone vs with the
 back-end: depth abs-rel and δ<1.25 (one median scale per sequence), point-map error after the median
 scale, and the metric-scale error ``|median(d_metric / d_gt) - 1|``. Writes ``<out>/results.json`` with the
-rows ``frontend`` and ``backend`` (numbers measured by this run) and the stages' summaries.
+rows ``frontend`` and ``backend`` (numbers measured by this run), the back-end's relative change with a 95 %
+paired scene-bootstrap interval over all held-out scenes and within each scene type
+(``change_vs_frontend``), and the stages' summaries.
 
 Every stage is an ``amb3r-train experiment=demo task=...`` run (see ``conf/experiment/demo.yaml``), so the
 demo exercises exactly what users run. The back-end stage trains on scenes the front-end never saw
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
@@ -124,23 +127,58 @@ def evaluate(checkpoint: Path, data_dir: Path, samples: int, views: int) -> dict
         batch_size=1, views=(views, views), resolutions=[(w, h)], shuffle_buffer=1, seed=12345,
     )  # fmt: skip
     rows: dict[str, list[dict[str, float]]] = {r: [] for r in ROWS}
+    scenes: list[str] = []
+    types: list[str] = []
     with torch.no_grad():
         for batch in ds:
             preds = model(batch["images"])
             rows["frontend"].extend(batch_metrics(preds[0], batch))
             rows["backend"].extend(batch_metrics(preds[-1], batch))
-    out = {}
+            scenes.extend(str(x) for x in batch["scene"])
+            types.extend(str(x) for x in batch["scene_type"])
+    out: dict[str, Any] = {}
     for r, items in rows.items():
         out[r] = {c: float(np.nanmean([x[c] for x in items])) for c in COLUMNS}
         out[r]["samples"] = len(items)
+    out["change"] = backend_change(rows, scenes, types)
     return out
 
 
-def format_table(results: dict[str, dict[str, float]]) -> str:
-    head = f"{'':10s}" + "".join(f"{c:>18s}" for c in COLUMNS)
+def backend_change(
+    rows: dict[str, list[dict[str, float]]], scenes: list[str], types: list[str], rounds: int = 2000
+) -> dict[str, dict[str, dict[str, float]]]:
+    """The back-end's relative change against the front-end alone per metric, with a 95 % paired
+    scene-bootstrap interval: over all held-out scenes and within each scene type (the back-ends'
+    gains differ by scene type: docs/ablations.md). ``{"all" | type: {metric: {mean, lo, hi, scenes}}}``."""
+    from amb3r.metrics.bootstrap import paired_relative_bootstrap, paired_relative_by_group
+
+    change: dict[str, dict[str, dict[str, float]]] = {"all": {}}
+    for c in COLUMNS:
+        base = [x[c] for x in rows["frontend"]]
+        other = [x[c] for x in rows["backend"]]
+        change["all"][c] = paired_relative_bootstrap(base, other, scenes, rounds=rounds)
+        for kind, d in paired_relative_by_group(base, other, scenes, types, rounds=rounds).items():
+            change.setdefault(kind, {})[c] = d
+    return change
+
+
+def _pct(d: dict[str, float]) -> str:
+    star = "*" if math.isfinite(d["lo"]) and (d["lo"] > 0 or d["hi"] < 0) else " "
+    if not math.isfinite(d["mean"]):
+        return f"{'n/a':>22s}"
+    return f"{100 * d['mean']:+6.1f}{star}[{100 * d['lo']:+5.1f},{100 * d['hi']:+5.1f}]".rjust(22)
+
+
+def format_table(results: dict[str, Any]) -> str:
+    head = f"{'':10s}" + "".join(f"{c:>22s}" for c in COLUMNS)
     lines = [head, "-" * len(head)]
     for r in ROWS:
-        lines.append(f"{r:10s}" + "".join(f"{results[r][c]:18.4f}" for c in COLUMNS))
+        lines.append(f"{r:10s}" + "".join(f"{results[r][c]:22.4f}" for c in COLUMNS))
+    lines += ["", "back-end vs front-end alone, % [95 % paired scene-bootstrap interval], * = excludes zero",
+              "(abs_rel, pointmap_err, metric_scale_err: negative is better; delta_1_25, auc_30: positive)",
+              head, "-" * len(head)]  # fmt: skip
+    for group, change in results["change"].items():
+        lines.append(f"{group:10s}" + "".join(_pct(change[c]) for c in COLUMNS))
     return "\n".join(lines)
 
 
@@ -191,6 +229,8 @@ def main(argv: list[str] | None = None) -> dict:
            for r in ROWS},
         "auc_30": {r: results[r]["auc_30"] for r in ROWS},
         "eval_samples": results["frontend"]["samples"],
+        # relative change, 95 % paired scene-bootstrap interval: over all held-out scenes and per scene type
+        "change_vs_frontend": results["change"],
         "backend_improves": {
             "abs_rel": results["backend"]["abs_rel"] < results["frontend"]["abs_rel"],
             "delta_1_25": results["backend"]["delta_1_25"] > results["frontend"]["delta_1_25"],

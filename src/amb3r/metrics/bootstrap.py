@@ -3,7 +3,8 @@ not independent), so the bootstrap resamples whole scenes.
 
 :func:`scene_bootstrap` gives the mean of the per-scene means with its percentile interval;
 :func:`paired_relative_bootstrap` the relative change ``(b - a) / a`` of two systems evaluated on the same
-samples, resampling the same scenes for both (paired).
+samples, resampling the same scenes for both (paired); :func:`paired_relative_by_group` the same within
+each group of scenes (e.g. each scene type).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["scene_means", "scene_bootstrap", "paired_relative_bootstrap"]
+__all__ = ["scene_means", "scene_bootstrap", "paired_relative_bootstrap", "paired_relative_by_group"]
 
 
 def scene_means(values: Sequence[float], scenes: Sequence[str]) -> tuple[list[str], np.ndarray]:
@@ -102,3 +103,26 @@ def paired_relative_bootstrap(
         (float(np.quantile(rel, a)), float(np.quantile(rel, 1 - a))) if rel.size else (math.nan, math.nan)
     )
     return {"mean": float((o.mean() - b.mean()) / b.mean()), "lo": lo, "hi": hi, "scenes": len(common)}
+
+
+def paired_relative_by_group(
+    base: Sequence[float],
+    other: Sequence[float],
+    scenes: Sequence[str],
+    groups: Sequence[str],
+    rounds: int = 2000,
+    level: float = 0.95,
+    seed: int = 0,
+) -> dict[str, dict[str, float]]:
+    """:func:`paired_relative_bootstrap` within each group (one label per sample, e.g. the scene type):
+    ``{group: {mean, lo, hi, scenes}}`` in sorted group order; each interval resamples that group's scenes.
+    """
+    if len(groups) != len(scenes):
+        raise ValueError(f"paired_relative_by_group: {len(groups)} group labels but {len(scenes)} samples")
+    out: dict[str, dict[str, float]] = {}
+    for g in sorted(set(groups)):
+        idx = [i for i, t in enumerate(groups) if t == g]
+        out[g] = paired_relative_bootstrap(
+            [base[i] for i in idx], [other[i] for i in idx], [scenes[i] for i in idx], rounds, level, seed
+        )
+    return out
