@@ -14,7 +14,12 @@ from pathlib import Path
 import numpy as np
 
 from amb3r.cli.ablations import COLUMNS, ROWS, VARIANTS
-from amb3r.metrics.bootstrap import paired_relative_bootstrap, paired_relative_by_group, scene_bootstrap
+from amb3r.metrics.bootstrap import (
+    excludes_zero,
+    paired_relative_bootstrap,
+    paired_relative_by_group,
+    scene_bootstrap,
+)
 
 REPO = Path(__file__).resolve().parents[2]
 ENV = dict(os.environ, OMP_NUM_THREADS="1", WANDB_MODE="offline")
@@ -142,5 +147,7 @@ def test_paired_relative_by_group_is_the_paired_change_within_each_group() -> No
     assert list(by) == ["indoor", "object"] and by["object"]["scenes"] == by["indoor"]["scenes"] == 5
     assert abs(by["object"]["mean"] + 0.2) < 1e-12 and abs(by["object"]["hi"] + 0.2) < 1e-9
     assert by["indoor"]["mean"] == by["indoor"]["lo"] == by["indoor"]["hi"] == 0.0
+    assert excludes_zero(by["object"]) and not excludes_zero(by["indoor"])
+    assert not excludes_zero({"mean": math.nan, "lo": math.nan, "hi": math.nan})
     whole = paired_relative_bootstrap(base, other, scenes, rounds=300)
     assert by["object"]["mean"] < whole["mean"] < by["indoor"]["mean"]

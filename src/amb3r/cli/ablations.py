@@ -436,23 +436,23 @@ def by_scene_type(evals: dict[str, dict[str, Any]], rounds: int) -> dict[str, An
     """The paired change against the front-end alone within each scene type (indoor, object, ...):
     ``{type: {"samples", "scenes", "frontend": {col: mean}, "change_vs_frontend": {row: {col: ...}}}}``.
     None for eval files written before scene types were recorded (delete ``eval/`` to re-evaluate)."""
-    from amb3r.metrics.bootstrap import paired_relative_by_group, scene_bootstrap
+    from amb3r.metrics.bootstrap import paired_relative_by_group, scene_means
 
     types = evals["backend_3d"].get("scene_types")
     if not types or any(e.get("scene_types") != types for e in evals.values()):
         return None
     scenes = evals["backend_3d"]["scenes"]
-    out: dict[str, Any] = {}
-    for kind in sorted(set(types)):
-        idx = [i for i, t in enumerate(types) if t == kind]
-        out[kind] = {"samples": len(idx), "scenes": len({scenes[i] for i in idx}), "frontend": {},
-                     "change_vs_frontend": {row: {} for row in evals}}  # fmt: skip
+    members = {kind: [i for i, t in enumerate(types) if t == kind] for kind in sorted(set(types))}
+    out: dict[str, Any] = {
+        kind: {"samples": len(idx), "scenes": len({scenes[i] for i in idx}), "frontend": {},
+               "change_vs_frontend": {row: {} for row in evals}}
+        for kind, idx in members.items()
+    }  # fmt: skip
     for col in COLUMNS:
         base = _row_values(evals, "frontend", col)
-        for kind, entry in out.items():
-            idx = [i for i, t in enumerate(types) if t == kind]
-            entry["frontend"][col] = scene_bootstrap([base[i] for i in idx], [scenes[i] for i in idx],
-                                                     rounds=rounds)["mean"]  # fmt: skip
+        for kind, idx in members.items():
+            _, means = scene_means([base[i] for i in idx], [scenes[i] for i in idx])
+            out[kind]["frontend"][col] = float(means.mean()) if means.size else math.nan
         for row in evals:
             vals = _row_values(evals, row, col)
             for kind, d in paired_relative_by_group(base, vals, scenes, types, rounds=rounds).items():
@@ -514,7 +514,9 @@ def format_table(res: dict[str, Any]) -> str:
 
 def _change(d: dict[str, float]) -> str:
     """A relative change in % with its interval; * when the interval excludes zero."""
-    star = "*" if math.isfinite(d["lo"]) and (d["lo"] > 0 or d["hi"] < 0) else ""
+    from amb3r.metrics.bootstrap import excludes_zero
+
+    star = "*" if excludes_zero(d) else ""
     return f"{_fmt(100 * d['mean'], 1)}{star} [{_fmt(100 * d['lo'], 1)}, {_fmt(100 * d['hi'], 1)}]"
 
 

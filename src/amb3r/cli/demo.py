@@ -163,7 +163,9 @@ def backend_change(
 
 
 def _pct(d: dict[str, float]) -> str:
-    star = "*" if math.isfinite(d["lo"]) and (d["lo"] > 0 or d["hi"] < 0) else " "
+    from amb3r.metrics.bootstrap import excludes_zero
+
+    star = "*" if excludes_zero(d) else " "
     if not math.isfinite(d["mean"]):
         return f"{'n/a':>22s}"
     return f"{100 * d['mean']:+6.1f}{star}[{100 * d['lo']:+5.1f},{100 * d['hi']:+5.1f}]".rjust(22)

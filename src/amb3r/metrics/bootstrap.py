@@ -14,7 +14,13 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["scene_means", "scene_bootstrap", "paired_relative_bootstrap", "paired_relative_by_group"]
+__all__ = [
+    "scene_means",
+    "scene_bootstrap",
+    "paired_relative_bootstrap",
+    "paired_relative_by_group",
+    "excludes_zero",
+]
 
 
 def scene_means(values: Sequence[float], scenes: Sequence[str]) -> tuple[list[str], np.ndarray]:
@@ -126,3 +132,8 @@ def paired_relative_by_group(
             [base[i] for i in idx], [other[i] for i in idx], [scenes[i] for i in idx], rounds, level, seed
         )
     return out
+
+
+def excludes_zero(interval: dict[str, float]) -> bool:
+    """Whether an interval (``lo``, ``hi``) lies wholly on one side of zero (NaN: no)."""
+    return math.isfinite(interval["lo"]) and (interval["lo"] > 0 or interval["hi"] < 0)
