@@ -3,8 +3,9 @@
 ``mode=sequence`` writes one TUM RGB-D layout folder (rgb/, depth/, rgb.txt, depth.txt, groundtruth.txt,
 calibration.txt, synthetic.json) of ``frames`` frames along ``trajectory``; ``mode=shards`` writes training
 shards of ``scenes`` scenes (``chunk`` frames per sample, ``scenes_per_shard`` per shard family, RGB as
-``image_format``; see docs/data_format.md). ``out`` must be new, empty, or made by an earlier run with the
-same settings (that run is resumed); other data is never overwritten."""
+``image_format``, scene ``k`` of type ``scene_types[k % len(scene_types)]``; see docs/data_format.md).
+``out`` must be new, empty, or made by an earlier run with the same settings (that run is resumed); other
+data is never overwritten."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from amb3r.utils.files import atomic_write_json
 
 from ..cli import parse_args, run_main
 from .generate import build_sequence, write_sequence
+from .render import SCENE_TYPES
 from .shards_job import write_synthetic_shards
 
 DEFAULTS = {
@@ -37,13 +39,14 @@ DEFAULTS = {
     "scenes_per_shard": 8,
     "image_format": "jpg",
     "shard_samples": 0,  # > 0: a new shard every that many chunks (a scene spans shards)
+    "scene_types": list(SCENE_TYPES),  # the types scene k cycles through: scene_types[k % len]
 }
 
 
 # what makes the data: re-running into a folder made with other values would mix two datasets
 _MAKES = {"sequence": ("trajectory", "frames", "seed", "width", "height", "scene", "stride", "fx"),
           "shards": ("frames", "seed", "width", "height", "chunk", "scenes_per_shard", "image_format",
-                      "shard_samples")}
+                      "shard_samples", "scene_types")}
 SETTINGS_FILE = "generator.json"
 
 
@@ -57,6 +60,8 @@ def _claim(out: Path, a: dict) -> None:
             theirs = json.loads(record.read_text())
         except (OSError, ValueError):
             theirs = None
+        if isinstance(theirs, dict) and a["mode"] == "shards":
+            theirs.setdefault("scene_types", list(SCENE_TYPES))  # records from before the setting
         if theirs != mine:
             diff = sorted(k for k in set(mine) | set(theirs or {}) if (theirs or {}).get(k) != mine.get(k))
             raise InputError(
@@ -73,6 +78,8 @@ def _claim(out: Path, a: dict) -> None:
 
 def main(argv: list[str]) -> dict:
     a = parse_args(argv, DEFAULTS, required=("out",))
+    if isinstance(a["scene_types"], str):  # scene_types=object or scene_types=object,indoor
+        a["scene_types"] = [t.strip() for t in a["scene_types"].split(",") if t.strip()]
     validate("data_prep.synthetic", a)
     _claim(Path(str(a["out"])), a)
     if a["mode"] == "sequence":
@@ -100,6 +107,7 @@ def main(argv: list[str]) -> dict:
             int(a["workers"]),
             str(a["image_format"]),
             int(a["shard_samples"]),
+            [str(t) for t in a["scene_types"]],
         )
     else:
         raise InputError(f"mode must be sequence or shards, got {a['mode']!r}")

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-SCENE_TYPES = ("indoor", "object", "driving", "outdoor")
+from amb3r.data.shards import SCENE_TYPES  # noqa: F401  (re-exported: the types the generator makes)
 
 _BIG = 1e10
 _MISS = 1e20

@@ -1,13 +1,15 @@
-"""``mode=shards``: synthetic scenes of the four types written as training shards."""
+"""``mode=shards``: synthetic scenes of the four types (or a chosen subset) written as training shards."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from amb3r.data.shards import Chunk, job_done, run_jobs, sample_key, write_job
+from amb3r.errors import InputError
 
 from .generate import build_sequence
 from .render import SCENE_TYPES, Renderer
@@ -23,14 +25,14 @@ def scene_seed(seed: int, k: int) -> int:
 
 
 def _job(args: tuple) -> dict:
-    out, name, scene_ids, seed, frames, width, height, chunk, image_format, shard_samples = args
+    out, name, scene_ids, seed, frames, width, height, chunk, image_format, shard_samples, types = args
     if job_done(out, name):
         return write_job(out, name, [])
     torch.set_num_threads(1)
 
     def chunks():
         for k in scene_ids:
-            stype = SCENE_TYPES[k % len(SCENE_TYPES)]
+            stype = types[k % len(types)]
             traj, stride = PLAN[stype]
             spec = build_sequence(traj, frames * stride, scene_seed(seed, k), width, height, scene=stype)
             idx = np.arange(0, frames * stride, stride)
@@ -79,16 +81,21 @@ def run_synthetic_shards(
     workers: int,
     image_format: str,
     shard_samples: int = 0,
+    scene_types: Sequence[str] = SCENE_TYPES,
 ) -> dict:
     """One job per ``scenes_per_shard`` scenes: one shard, or a new shard every ``shard_samples`` chunks
     (a scene then spans shards; readers join it again). Finished jobs are skipped on a rerun."""
     import os
 
+    types = tuple(scene_types)
+    unknown = sorted(set(types) - set(SCENE_TYPES))
+    if not types or unknown:
+        raise InputError(f"scene_types must be a non-empty list of {list(SCENE_TYPES)}, got {list(types)}")
     out.mkdir(parents=True, exist_ok=True)
     groups = [list(range(s, min(s + scenes_per_shard, scenes))) for s in range(0, scenes, scenes_per_shard)]
     jobs = [
         (out, f"synthetic-{seed}-{g[0]:06d}", g, seed, frames, width, height, chunk, image_format,
-         shard_samples)
+         shard_samples, types)
         for g in groups
     ]  # fmt: skip
     workers = workers or min(os.cpu_count() or 1, len(jobs), 8)
@@ -121,14 +128,16 @@ def write_synthetic_shards(
     workers: int = 0,
     image_format: str = "jpg",
     shard_samples: int = 0,
+    scene_types: Sequence[str] = SCENE_TYPES,
 ) -> dict:
-    """Training shards (format 2) of ``scenes`` synthetic scenes cycling through the four scene types.
+    """Training shards (format 2) of ``scenes`` synthetic scenes cycling through ``scene_types`` (default
+    the four types).
 
-    Scene ``k`` has seed ``seed * 100003 + k`` and type ``SCENE_TYPES[k % 4]``; jobs of
+    Scene ``k`` has seed ``seed * 100003 + k`` and type ``scene_types[k % len(scene_types)]``; jobs of
     ``scenes_per_shard`` scenes write one shard family each, so an interrupted run resumes.
     ``shard_samples > 0`` starts a new shard every that many chunks (scenes then span shards).
     """
     return run_synthetic_shards(
         Path(out), scenes, seed, frames, width, height, chunk, scenes_per_shard, workers, image_format,
-        shard_samples,
+        shard_samples, scene_types,
     )  # fmt: skip

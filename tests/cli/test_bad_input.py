@@ -329,6 +329,8 @@ def test_vo_says_why_there_is_no_ate(rows, seq, tmp_path, monkeypatch, capsys):
 GEN_ROWS = [
     (["mode=shards", "scenes=0"], "error: scenes=0 is not allowed"),
     (["mode=shards", "chunk=0"], "error: chunk=0 is not allowed"),
+    (["mode=shards", "scene_types=[cave]"], "error: scene_types=['cave'] is not allowed"),
+    (["mode=shards", "scene_types=[object,object]"], "error: scene_types=['object', 'object'] is not"),
     (["image_format=bmp"], "error: image_format='bmp' is not allowed"),
     (["frames=0"], "error: frames=0 is not allowed"),
     (["width=0"], "error: width=0 is not allowed"),

@@ -198,6 +198,40 @@ def test_synthetic_shards_mode(tmp_path):
     assert again["skipped_jobs"] == 2 and again["samples"] == 8
 
 
+def test_synthetic_shards_scene_types(tmp_path):
+    """``scene_types=`` picks the types the scenes cycle through; the record keeps it, so a rerun with
+    other types is refused, and a record from before the setting reads as all four types."""
+    from amb3r.errors import InputError
+    from data_prep.synthetic.__main__ import SETTINGS_FILE, main
+
+    base = [f"out={tmp_path}", "mode=shards", "scenes=3", "frames=2", "chunk=2", "width=16", "height=12",
+            "workers=1"]  # fmt: skip
+    summary = main([*base, "scene_types=object,driving"])
+    assert summary["scene_types"] == {"object": 2, "driving": 1}
+    assert {c.meta["scene_type"] for s in read_index(tmp_path)["shards"] for c in iter_shard(s["url"])} == {
+        "object", "driving"}  # fmt: skip
+    assert main([*base, "scene_types=[object,driving]"])["skipped_jobs"] == 1  # the same data: resumed
+    with pytest.raises(InputError, match="scene_types differ"):
+        main([*base, "scene_types=[object]"])
+    # a folder made before the setting existed holds the four types: a plain rerun resumes it
+    old = tmp_path / "old"
+    main([f"out={old}", *base[1:]])
+    record = json.loads((old / SETTINGS_FILE).read_text())
+    record.pop("scene_types")
+    (old / SETTINGS_FILE).write_text(json.dumps(record))
+    assert main([f"out={old}", *base[1:]])["skipped_jobs"] == 1
+
+
+def test_scene_types_agree_across_layers():
+    from amb3r.cli.settings import SCHEMAS
+    from amb3r.data.shards import SCENE_TYPES
+    from data_prep.synthetic import SCENE_TYPES as generated
+
+    assert generated == SCENE_TYPES
+    rule = SCHEMAS["data_prep.synthetic"]["scene_types"]
+    assert rule.check(list(SCENE_TYPES)) and not rule.check([]) and "|".join(SCENE_TYPES) in rule.allowed
+
+
 def test_pipe_urls_stream(tmp_path):
     rng = np.random.default_rng(5)
     write_job(tmp_path, "p", [(_chunk(rng, scene=f"s{i}"), f"k{i}") for i in range(2)])

@@ -12,8 +12,10 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
-from amb3r.cli.ablations import COLUMNS, ROWS, VARIANTS
+from amb3r.cli.ablations import COLUMNS, ROWS, VARIANTS, settings, stage_data
+from amb3r.data.shards import read_index
 from amb3r.metrics.bootstrap import (
     excludes_zero,
     paired_relative_bootstrap,
@@ -74,6 +76,11 @@ def test_ablations_end_to_end_and_resume(tmp_path) -> None:
     kept = {r: (out / "sweep" / VARIANTS[r] / "summary.json").stat().st_mtime_ns for r in VARIANTS}
     (out / "sweep" / VARIANTS["backend_2d"] / "summary.json").unlink()
     (out / "eval" / "backend_2d.json").unlink()
+    # a study recorded before the scene-type fields existed ran with their defaults: still resumable
+    record = json.loads((out / "settings.json").read_text())
+    for key in ("scene_types", "frontend_scene_types"):
+        del record["settings"][key]
+    (out / "settings.json").write_text(json.dumps(record))
     second = _run("--size", "tiny", "--out", str(out), "--threads", "1")
     assert second.returncode == 0, (second.stdout + second.stderr)[-3000:]
     assert "1/5 data: finished before, skipped" in second.stdout
@@ -113,6 +120,23 @@ def test_ablations_bad_settings_and_help() -> None:
     assert only.returncode == 2 and only.stderr.strip().startswith("error:")
     help_ = _run("--help")
     assert help_.returncode == 0 and "--size" in help_.stdout and "tiny" in help_.stdout
+
+
+def test_scene_types_pick_the_types_of_each_split(tmp_path) -> None:
+    """``scene_types`` makes the back-end, validation and test splits of those types (a study on object
+    scenes, say), ``frontend_scene_types`` the front-end's; the preset's default is all four."""
+    assert settings("tiny", [])["scene_types"] == ["indoor", "object", "driving", "outdoor"]
+    cfg = settings("tiny", ["scene_types=object", "frontend_scene_types=[driving,indoor]"])
+    assert cfg["scene_types"] == ["object"] and cfg["frontend_scene_types"] == ["driving", "indoor"]
+    stage_data(cfg, tmp_path, ENV)
+    splits = ("train", "val", "backend", "test")
+    types = {s: read_index(tmp_path / "synthetic" / s)["scene_types"] for s in splits}
+    assert types == {"train": {"driving": 1, "indoor": 1}, "val": {"object": 1}, "backend": {"object": 2},
+                     "test": {"object": 2}}  # fmt: skip
+    for bad in ("scene_types=cave", "scene_types=[]", "frontend_scene_types=[object,object]"):
+        with pytest.raises(SystemExit) as exc:
+            settings("tiny", [bad])
+        assert exc.value.code == 2, bad
 
 
 def test_scene_bootstrap_resamples_scenes_not_samples() -> None:

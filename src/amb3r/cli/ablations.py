@@ -5,7 +5,8 @@ Stages (each kept in ``--out``; a rerun skips the finished ones and says so):
 1. ``data``: procedural synthetic shards (``data_prep.synthetic``) in four disjoint splits, one seed each:
    ``train`` (the front-end's scenes), ``backend`` (the sweep's training scenes, which the front-end never
    saw), ``val`` (validation during training, for the curves and checkpoint selection) and ``test`` (the
-   held-out scenes of the table, seen by no stage).
+   held-out scenes of the table, seen by no stage); ``scene_types`` (back-end, val, test) and
+   ``frontend_scene_types`` pick the scene types each cycles through (default all four).
 2. ``frontend``: one small front-end (``amb3r-train experiment=demo task=frontend``), whose export becomes
    ``<out>/frontend/weights/VGGT.pt``, the checkpoint every ablation experiment starts from
    (``paths.checkpoint_dir``).
@@ -66,6 +67,12 @@ ROW_NOTES = {
     "3d_no_scale_align": "3-D w/o scale alignment (raw prediction supervised)",
 }
 
+# the scene types each split's scenes cycle through (data_prep.synthetic scene_types=): the front-end's
+# training split, and the back-end / validation / test splits (a study on one type keeps the front-end)
+_ALL_TYPES = {
+    "frontend_scene_types": ["indoor", "object", "driving", "outdoor"],
+    "scene_types": ["indoor", "object", "driving", "outdoor"],
+}
 # samples are per epoch; views are (min, max) frames per training sample
 SIZES: dict[str, dict[str, Any]] = {
     "tiny": {
@@ -87,6 +94,7 @@ SIZES: dict[str, dict[str, Any]] = {
         "eval_samples": 4,
         "eval_views": 2,
         "bootstrap": 100,
+        **_ALL_TYPES,
     },
     "small": {
         "train_scenes": 32,
@@ -107,6 +115,7 @@ SIZES: dict[str, dict[str, Any]] = {
         "eval_samples": 64,
         "eval_views": 4,
         "bootstrap": 2000,
+        **_ALL_TYPES,
     },
     "full": {
         "train_scenes": 32,
@@ -127,6 +136,7 @@ SIZES: dict[str, dict[str, Any]] = {
         "eval_samples": 96,
         "eval_views": 4,
         "bootstrap": 2000,
+        **_ALL_TYPES,
     },
 }
 RESOLUTION = (56, 42)  # (W, H) of every stage, as the demo
@@ -154,6 +164,17 @@ def settings(size: str, sets: list[str]) -> dict[str, Any]:
             fail(f"--set {item!r}: expected KEY=VALUE with KEY one of {sorted(cfg)}")
         new = _parse_value(value)
         old = cfg[key]
+        if key.endswith("scene_types"):
+            from amb3r.data.shards import SCENE_TYPES
+
+            if isinstance(new, str):  # object, object,indoor or [object,indoor] (not JSON: unquoted)
+                new = [t.strip().strip("'\"") for t in new.strip().strip("[]").split(",")]
+            if not (isinstance(new, list) and new and len(set(new)) == len(new)
+                    and all(t in SCENE_TYPES for t in new)):  # fmt: skip
+                fail(f"--set {key}={value!r}: must be a non-empty list of distinct types from "
+                     f"{list(SCENE_TYPES)}, e.g. {key}=object or {key}='[object,indoor]'")  # fmt: skip
+            cfg[key] = [str(t) for t in new]
+            continue
         ok = (
             isinstance(new, list)
             if isinstance(old, list)
@@ -234,7 +255,9 @@ def stage_data(cfg: dict[str, Any], data_dir: Path, env: dict[str, str]) -> None
         ("backend", cfg["backend_scenes"], 2),
         ("test", cfg["test_scenes"], 3),
     ]
-    make_shards(data_dir, splits, env, frames=int(cfg["frames"]))
+    types = {s: cfg["scene_types"] for s in ("val", "backend", "test")}
+    types["train"] = cfg["frontend_scene_types"]
+    make_shards(data_dir, splits, env, frames=int(cfg["frames"]), scene_types=types)
 
 
 def stage_frontend(cfg: dict[str, Any], out: Path, data_dir: Path, env: dict[str, str], threads: int) -> Path:
@@ -615,7 +638,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     prev = out / "settings.json"
     mine = {"size": a.size, "settings": cfg, "sweep_overrides": a.sweep_override, "variants": variants}
-    if prev.is_file() and json.loads(prev.read_text()) != mine:
+    theirs = json.loads(prev.read_text()) if prev.is_file() else None
+    if isinstance(theirs, dict) and isinstance(theirs.get("settings"), dict) and a.size in SIZES:
+        # a study from before a preset field existed ran with its default
+        theirs["settings"] = {**{k: SIZES[a.size][k] for k in _ALL_TYPES}, **theirs["settings"]}
+    if theirs is not None and theirs != mine:
         fail(f"{out} holds a study with other settings ({prev}); use another --out or delete it")
     atomic_write_json(prev, mine)
     data_dir = out / "data"

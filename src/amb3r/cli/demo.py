@@ -60,9 +60,10 @@ def _run(cmd: list[str], log_path: Path, env: dict[str, str]) -> None:
 
 
 def make_shards(data_dir: Path, splits: list[tuple[str, int, int]], env: dict[str, str],
-                frames: int = 24) -> None:  # fmt: skip
+                frames: int = 24, scene_types: dict[str, list[str]] | None = None) -> None:  # fmt: skip
     """Synthetic shards ``data_dir/synthetic/<split>`` for each ``(split, scenes, seed)`` (112 x 84 frames,
-    ``frames`` a scene); a split whose ``index.json`` exists is kept (a rerun makes nothing twice)."""
+    ``frames`` a scene; ``scene_types[split]``, where given, the types its scenes cycle through, else all
+    four); a split whose ``index.json`` exists is kept (a rerun makes nothing twice)."""
     for split, scenes, seed in splits:
         out = data_dir / "synthetic" / split
         if (out / "index.json").is_file():
@@ -70,6 +71,8 @@ def make_shards(data_dir: Path, splits: list[tuple[str, int, int]], env: dict[st
         cmd = [sys.executable, "-m", "data_prep.synthetic", "mode=shards", f"out={out}", f"scenes={scenes}",
                f"seed={seed}", f"frames={frames}", f"chunk={frames}", "width=112", "height=84",
                "scenes_per_shard=8"]  # fmt: skip
+        if scene_types and split in scene_types:
+            cmd.append("scene_types=[" + ",".join(scene_types[split]) + "]")
         _run(cmd, data_dir / f"make_{split}.log", env)
 
 

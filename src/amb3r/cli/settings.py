@@ -82,6 +82,12 @@ def int_range(lo: int = 1) -> Rule:
                 f"[min, max] integers with {lo} <= min <= max")
 
 
+def subset(*options: str) -> Rule:
+    """A non-empty list of distinct values from ``options`` (the order is kept: it is the cycle order)."""
+    return Rule(lambda v: _seq(v) and len(v) >= 1 and len(set(v)) == len(v) and all(x in options for x in v),
+                "a non-empty list of distinct values from " + "|".join(options))
+
+
 def port() -> Rule:
     return Rule(lambda v: _int(v) and 0 <= v <= 65535, "a port in [0, 65535]")
 
@@ -91,6 +97,10 @@ def _seq(v: Any, n: int | None = None) -> bool:
                                           and not isinstance(v, (str, bytes, Mapping)))
     return ok and (n is None or len(v) == n)
 
+
+# = amb3r.data.shards.SCENE_TYPES (tests/cli check it); not imported from there, which would load cv2 at
+# every entry point's start
+_SCENE_TYPES = ("indoor", "object", "driving", "outdoor")
 
 _CONF = {"ply.conf_threshold": between(0, 1), "ply.max_points": pos_int()}
 
@@ -155,9 +165,10 @@ SCHEMAS: dict[str, dict[str, Rule]] = {
         "frames": pos_int(), "seed": nonneg_int(),
         "width": Rule(lambda v: _int(v) and v >= 8, "an integer >= 8"),
         "height": Rule(lambda v: _int(v) and v >= 8, "an integer >= 8"),
-        "scene": choice("indoor", "object", "driving", "outdoor", nullable=True), "stride": pos_int(),
+        "scene": choice(*_SCENE_TYPES, nullable=True), "stride": pos_int(),
         "fx": pos(nullable=True), "workers": nonneg_int(), "scenes": pos_int(), "chunk": pos_int(),
         "scenes_per_shard": pos_int(), "image_format": choice("jpg", "png"),
+        "scene_types": subset(*_SCENE_TYPES),
     },
     # the converters' shared options (data_prep/common.py)
     "data_prep.convert": {"chunk": pos_int(), "workers": nonneg_int(), "image_format": choice("jpg", "png")},
