@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from amb3r.cli._common import fail
-from amb3r.cli.demo import _run, make_shards
+from amb3r.cli.demo import _run, make_shards, parse_scene_types
 from amb3r.utils.files import atomic_write_json, atomic_write_text
 
 # table row -> the experiment config the sweep runs for it (conf/experiment/<name>.yaml)
@@ -165,15 +165,7 @@ def settings(size: str, sets: list[str]) -> dict[str, Any]:
         new = _parse_value(value)
         old = cfg[key]
         if key.endswith("scene_types"):
-            from amb3r.data.shards import SCENE_TYPES
-
-            if isinstance(new, str):  # object, object,indoor or [object,indoor] (not JSON: unquoted)
-                new = [t.strip().strip("'\"") for t in new.strip().strip("[]").split(",")]
-            if not (isinstance(new, list) and new and len(set(new)) == len(new)
-                    and all(t in SCENE_TYPES for t in new)):  # fmt: skip
-                fail(f"--set {key}={value!r}: must be a non-empty list of distinct types from "
-                     f"{list(SCENE_TYPES)}, e.g. {key}=object or {key}='[object,indoor]'")  # fmt: skip
-            cfg[key] = [str(t) for t in new]
+            cfg[key] = parse_scene_types(new, f"--set {item!r}")
             continue
         ok = (
             isinstance(new, list)

@@ -29,6 +29,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+from amb3r.cli._common import fail
+from amb3r.utils.files import atomic_write_json
+
 ROWS = ("frontend", "backend")
 COLUMNS = ("abs_rel", "delta_1_25", "pointmap_err", "metric_scale_err", "auc_30")
 
@@ -48,6 +51,11 @@ STAGES: dict[str, dict[str, Any]] = {
     },
     "scale_head": {"samples": 200, "epochs": 3, "lr": 1.0e-3},
 }
+
+
+# the scene types of the front-end's training scenes, and of the back-end's and the held-out ones
+FRONTEND_SCENE_TYPES = ("indoor", "object", "driving", "outdoor")
+SCENE_TYPES = ("indoor", "object", "driving", "outdoor")
 
 
 def _run(cmd: list[str], log_path: Path, env: dict[str, str]) -> None:
@@ -76,14 +84,31 @@ def make_shards(data_dir: Path, splits: list[tuple[str, int, int]], env: dict[st
         _run(cmd, data_dir / f"make_{split}.log", env)
 
 
+def parse_scene_types(value: Any, what: str) -> list[str]:
+    """``object``, ``object,indoor``, ``[object,indoor]`` or a list -> distinct known scene types, or one
+    ``error:`` line naming ``what``."""
+    from amb3r.data.shards import SCENE_TYPES
+
+    if isinstance(value, str):  # not JSON: the names come unquoted from a command line
+        value = [t.strip().strip("'\"") for t in value.strip().strip("[]").split(",")]
+    if not (isinstance(value, list) and value and len(set(value)) == len(value)
+            and all(t in SCENE_TYPES for t in value)):  # fmt: skip
+        fail(f"{what}: must be a non-empty list of distinct types from {list(SCENE_TYPES)}, e.g. object or "
+             "object,indoor")  # fmt: skip
+    return [str(t) for t in value]
+
+
 def make_data(data_dir: Path, train_scenes: int, val_scenes: int, env: dict[str, str],
-              backend_scenes: int = 0) -> None:  # fmt: skip
-    """Synthetic shards under ``data_dir/synthetic/{train,val,backend}``: the front-end's training scenes,
-    the held-out evaluation scenes and the back-end stage's own training scenes (one seed each)."""
+              backend_scenes: int = 0, scene_types: list[str] | None = None,
+              frontend_scene_types: list[str] | None = None) -> None:  # fmt: skip
+    """Synthetic shards under ``data_dir/synthetic/{train,val,backend}``: the front-end's training scenes
+    (of ``frontend_scene_types``), the held-out evaluation scenes and the back-end stage's own training
+    scenes (of ``scene_types``), one seed each; ``None`` is all four types."""
     splits = [("train", train_scenes, 0), ("val", val_scenes, 1)]
     if backend_scenes > 0:
         splits.append(("backend", backend_scenes, 2))
-    make_shards(data_dir, splits, env)
+    types = {"val": scene_types, "backend": scene_types, "train": frontend_scene_types}
+    make_shards(data_dir, splits, env, scene_types={k: v for k, v in types.items() if v})
 
 
 def train_stage(task: str, out: Path, data_dir: Path, scale: float, extra: list[str], env: dict[str, str],
@@ -196,8 +221,18 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--backend-scenes", type=int, default=None,
                    help="the back-end stage's own training scenes (default: 8 x --train-scenes)")  # fmt: skip
     p.add_argument("--eval-samples", type=int, default=64)
+    p.add_argument("--frontend-scene-types", default=",".join(FRONTEND_SCENE_TYPES),
+                   help=f"the front-end's training scene types (default {','.join(FRONTEND_SCENE_TYPES)})")
+    p.add_argument("--scene-types", default=",".join(SCENE_TYPES),
+                   help="the back-end's training and the held-out scene types "
+                        f"(default {','.join(SCENE_TYPES)})")  # fmt: skip
     p.add_argument("--threads", type=int, default=int(os.environ.get("AMB3R_DEMO_THREADS", "2")))
     a = p.parse_args(argv)
+    ft = a.frontend_scene_types
+    front_types = parse_scene_types(ft, f"--frontend-scene-types={ft}")
+    types = parse_scene_types(a.scene_types, f"--scene-types={a.scene_types}")
+    if a.scale <= 0 or min(a.train_scenes, a.val_scenes, a.eval_samples, a.threads) < 1:
+        fail("--scale must be > 0 and --train-scenes, --val-scenes, --eval-samples, --threads at least 1")
     out = Path(a.out).resolve()
     data_dir = out / "data"
     env = dict(os.environ)
@@ -206,7 +241,7 @@ def main(argv: list[str] | None = None) -> dict:
     t0 = time.time()
     print(f"[demo] synthetic shards -> {data_dir}", flush=True)
     backend_scenes = 8 * a.train_scenes if a.backend_scenes is None else a.backend_scenes
-    make_data(data_dir, a.train_scenes, a.val_scenes, env, backend_scenes)
+    make_data(data_dir, a.train_scenes, a.val_scenes, env, backend_scenes, types, front_types)
     stages = {}
     print("[demo] 1/3 front-end (task=frontend)", flush=True)
     stages["frontend"] = train_stage("frontend", out, data_dir, a.scale, [], env, a.threads)
@@ -245,8 +280,9 @@ def main(argv: list[str] | None = None) -> dict:
                    for k, v in stages.items()},
         "seconds": round(time.time() - t0, 1),
         "scale": a.scale,
+        "scene_types": {"frontend": front_types, "backend_and_eval": types},
     }  # fmt: skip
-    (out / "results.json").write_text(json.dumps(report, indent=2) + "\n")
+    atomic_write_json(out / "results.json", report)
     print(f"[demo] {report['seconds']} s in all; results in {out / 'results.json'}", flush=True)
     return report
 
