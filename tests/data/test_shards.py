@@ -223,11 +223,12 @@ def test_synthetic_shards_scene_types(tmp_path):
 
 
 def test_scene_types_agree_across_layers():
+    from amb3r.cli import demo
     from amb3r.cli.settings import SCHEMAS
     from amb3r.data.shards import SCENE_TYPES
     from data_prep.synthetic import SCENE_TYPES as generated
 
-    assert generated == SCENE_TYPES
+    assert generated == SCENE_TYPES and demo.SCENE_TYPES == SCENE_TYPES
     rule = SCHEMAS["data_prep.synthetic"]["scene_types"]
     assert rule.check(list(SCENE_TYPES)) and not rule.check([]) and "|".join(SCENE_TYPES) in rule.allowed
 

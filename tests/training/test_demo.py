@@ -17,7 +17,7 @@ def test_demo_runs_all_stages_and_writes_results(tmp_path) -> None:
     env = dict(os.environ, OMP_NUM_THREADS="1", WANDB_MODE="offline")
     cmd = [sys.executable, "-m", "amb3r.cli.demo", "--out", str(tmp_path), "--scale", "0.02",
            "--train-scenes", "2", "--val-scenes", "1", "--eval-samples", "2", "--threads", "1",
-           "--frontend-scene-types", "indoor,driving", "--scene-types", "object"]  # fmt: skip
+           "--frontend-scene-types", "indoor,driving", "--scene-types", "object", "--seed", "3"]  # fmt: skip
     run = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, (run.stdout + run.stderr)[-3000:]
     report = json.loads((tmp_path / "results.json").read_text())
@@ -39,6 +39,8 @@ def test_demo_runs_all_stages_and_writes_results(tmp_path) -> None:
     stages = report["stages"]
     assert list(stages) == ["frontend", "backend", "scale_head"]
     assert all(s["global_step"] > 0 and Path(s["export"]).is_file() for s in stages.values())
+    for stage in stages:  # --seed is every stage's training seed
+        assert "\nseed: 3\n" in (tmp_path / stage / ".hydra" / "config.yaml").read_text(), stage
     assert "frontend" in run.stdout and "backend" in run.stdout  # the printed table
     # the scene types asked for: the front-end's scenes, the back-end's and the held-out ones
     from amb3r.data.shards import read_index
@@ -48,10 +50,15 @@ def test_demo_runs_all_stages_and_writes_results(tmp_path) -> None:
     types = {s: read_index(data / s)["scene_types"] for s in ("train", "val", "backend")}
     assert types == {"train": {"indoor": 1, "driving": 1}, "val": {"object": 1}, "backend": {"object": 16}}
     assert set(change) == {"all", "object"}
+    # a rerun into the same folder asking for other scene types: refused, not a silent reuse of the data
+    again = subprocess.run([*cmd[:3], "--out", str(tmp_path), "--scene-types", "indoor"], cwd=REPO, env=env,
+                           capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert again.returncode == 2 and again.stderr.strip().startswith("error:") and "indoor" in again.stderr
 
 
 def test_demo_refuses_bad_settings_in_one_line(tmp_path) -> None:
-    for bad in (["--scene-types", "cave"], ["--frontend-scene-types", "object,object"], ["--scale", "0"]):
+    for bad in (["--scene-types", "cave"], ["--frontend-scene-types", "object,object"], ["--scale", "0"],
+                ["--seed", "-1"]):
         run = subprocess.run([sys.executable, "-m", "amb3r.cli.demo", "--out", str(tmp_path / "d"), *bad],
                              cwd=REPO, capture_output=True, text=True, timeout=120)  # fmt: skip
         assert run.returncode == 2 and run.stderr.strip().startswith("error:"), (bad, run.stderr)

@@ -15,6 +15,12 @@ demo exercises exactly what users run. The back-end stage trains on scenes the f
 nothing left to correct, while on fresh scenes the front-end makes the errors it makes on held-out ones.
 ``--scale`` multiplies the number of training samples per stage (1.0: the 15-minute budget on 2 cores; the
 tests use a small fraction).
+
+Scene types: the front-end trains on all four (rooms, turntables, streets, open scenes), the back-end
+stage and the held-out scenes are object-centric turntables by default (``--scene-types``), the scene type
+where the ablation study finds the back-end's gain; on the four-type mix (``--scene-types
+indoor,object,driving,outdoor``) the back-end's overall change is nil at this size (docs/ablations.md
+H7-H9, README).
 """
 
 from __future__ import annotations
@@ -41,7 +47,8 @@ STAGES: dict[str, dict[str, Any]] = {
     # the back-end trains on scenes the front-end was not trained on (on its own training scenes the
     # front-end is overfitted, train loss 2.1 vs 2.66 held out, and leaves nothing to correct), lr 3e-3, no
     # weight decay on the zero convs, raw prediction supervised (with ROE alignment it did no better end to
-    # end). Even so its gain on 32 held-out scenes is within noise; see the training issue's note
+    # end). On the four-type mix its gain on 32 held-out scenes is within noise (the training issue's note);
+    # on object-centric scenes (the default) it is not (README)
     "backend": {
         "samples": 200,
         "epochs": 10,
@@ -53,9 +60,13 @@ STAGES: dict[str, dict[str, Any]] = {
 }
 
 
-# the scene types of the front-end's training scenes, and of the back-end's and the held-out ones
-FRONTEND_SCENE_TYPES = ("indoor", "object", "driving", "outdoor")
+# all scene types (= amb3r.data.shards.SCENE_TYPES, not imported here: cv2 would load for --help); the
+# demo's defaults for the front-end's training scenes, and for the back-end's and the held-out ones
 SCENE_TYPES = ("indoor", "object", "driving", "outdoor")
+FRONTEND_SCENE_TYPES = SCENE_TYPES
+# object-centric (turntable) scenes: where the ablation study finds the back-end's gain (docs/ablations.md
+# H7-H9; on the four-type mix it is none at this size, README)
+BACKEND_SCENE_TYPES = ("object",)
 
 
 def _run(cmd: list[str], log_path: Path, env: dict[str, str]) -> None:
@@ -71,10 +82,17 @@ def make_shards(data_dir: Path, splits: list[tuple[str, int, int]], env: dict[st
                 frames: int = 24, scene_types: dict[str, list[str]] | None = None) -> None:  # fmt: skip
     """Synthetic shards ``data_dir/synthetic/<split>`` for each ``(split, scenes, seed)`` (112 x 84 frames,
     ``frames`` a scene; ``scene_types[split]``, where given, the types its scenes cycle through, else all
-    four); a split whose ``index.json`` exists is kept (a rerun makes nothing twice)."""
+    four); a split whose ``index.json`` exists is kept (a rerun makes nothing twice), unless it holds other
+    scene types (one ``error:`` line)."""
     for split, scenes, seed in splits:
         out = data_dir / "synthetic" / split
+        want = list((scene_types or {}).get(split) or SCENE_TYPES)
         if (out / "index.json").is_file():
+            record = out / "generator.json"  # data_prep.synthetic's record of what it made
+            made = json.loads(record.read_text()).get("scene_types", list(SCENE_TYPES)) if record.is_file() \
+                else want
+            if made != want:
+                fail(f"{out} holds scenes of the types {made}, not {want}; use another --out or delete it")
             continue
         cmd = [sys.executable, "-m", "data_prep.synthetic", "mode=shards", f"out={out}", f"scenes={scenes}",
                f"seed={seed}", f"frames={frames}", f"chunk={frames}", "width=112", "height=84",
@@ -223,16 +241,18 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--eval-samples", type=int, default=64)
     p.add_argument("--frontend-scene-types", default=",".join(FRONTEND_SCENE_TYPES),
                    help=f"the front-end's training scene types (default {','.join(FRONTEND_SCENE_TYPES)})")
-    p.add_argument("--scene-types", default=",".join(SCENE_TYPES),
+    p.add_argument("--scene-types", default=",".join(BACKEND_SCENE_TYPES),
                    help="the back-end's training and the held-out scene types "
-                        f"(default {','.join(SCENE_TYPES)})")  # fmt: skip
+                        f"(default {','.join(BACKEND_SCENE_TYPES)})")  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="the training seed of every stage (seed=)")
     p.add_argument("--threads", type=int, default=int(os.environ.get("AMB3R_DEMO_THREADS", "2")))
     a = p.parse_args(argv)
     ft = a.frontend_scene_types
     front_types = parse_scene_types(ft, f"--frontend-scene-types={ft}")
     types = parse_scene_types(a.scene_types, f"--scene-types={a.scene_types}")
-    if a.scale <= 0 or min(a.train_scenes, a.val_scenes, a.eval_samples, a.threads) < 1:
-        fail("--scale must be > 0 and --train-scenes, --val-scenes, --eval-samples, --threads at least 1")
+    if a.scale <= 0 or min(a.train_scenes, a.val_scenes, a.eval_samples, a.threads) < 1 or a.seed < 0:
+        fail("--scale must be > 0, --train-scenes, --val-scenes, --eval-samples, --threads at least 1 and "
+             "--seed >= 0")  # fmt: skip
     out = Path(a.out).resolve()
     data_dir = out / "data"
     env = dict(os.environ)
@@ -244,17 +264,18 @@ def main(argv: list[str] | None = None) -> dict:
     make_data(data_dir, a.train_scenes, a.val_scenes, env, backend_scenes, types, front_types)
     stages = {}
     print("[demo] 1/3 front-end (task=frontend)", flush=True)
-    stages["frontend"] = train_stage("frontend", out, data_dir, a.scale, [], env, a.threads)
+    seed = [f"seed={a.seed}"]
+    stages["frontend"] = train_stage("frontend", out, data_dir, a.scale, seed, env, a.threads)
     front = stages["frontend"]["export"]
     print(f"[demo]     {stages['frontend']['seconds']} s, export {front}", flush=True)
     print("[demo] 2/3 back-end (task=backend, front-end frozen)", flush=True)
-    stages["backend"] = train_stage("backend", out, data_dir, a.scale, [f"task.frontend_checkpoint={front}"],
-                                    env, a.threads)  # fmt: skip
+    stages["backend"] = train_stage("backend", out, data_dir, a.scale,
+                                    [*seed, f"task.frontend_checkpoint={front}"], env, a.threads)  # fmt: skip
     back = stages["backend"]["export"]
     print(f"[demo]     {stages['backend']['seconds']} s, export {back}", flush=True)
     print("[demo] 3/3 metric scale head (task=scale_head)", flush=True)
-    stages["scale_head"] = train_stage("scale_head", out, data_dir, a.scale, [f"task.checkpoint={back}"],
-                                       env, a.threads)  # fmt: skip
+    stages["scale_head"] = train_stage("scale_head", out, data_dir, a.scale,
+                                       [*seed, f"task.checkpoint={back}"], env, a.threads)  # fmt: skip
     final = stages["scale_head"]["export"]
     print(f"[demo]     {stages['scale_head']['seconds']} s, export {final}", flush=True)
     print("[demo] evaluating on held-out synthetic scenes", flush=True)
@@ -281,6 +302,7 @@ def main(argv: list[str] | None = None) -> dict:
         "seconds": round(time.time() - t0, 1),
         "scale": a.scale,
         "scene_types": {"frontend": front_types, "backend_and_eval": types},
+        "seed": a.seed,
     }  # fmt: skip
     atomic_write_json(out / "results.json", report)
     print(f"[demo] {report['seconds']} s in all; results in {out / 'results.json'}", flush=True)
