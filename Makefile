@@ -48,8 +48,10 @@ test: lint pytest
 
 # synthetic shards -> tiny front-end -> back-end -> scale head -> front-end vs back-end table
 # (outputs/demo/results.json). AMB3R_DEMO_THREADS=1 on a busy machine.
+# DEMO_ARGS adds options, e.g. "--seed 1" or "--scene-types indoor,object,driving,outdoor" (the four-type mix)
+DEMO_ARGS ?=
 demo: $(STAMP)
-	$(BIN)/python -m amb3r.cli.demo --out outputs/demo
+	$(BIN)/python -m amb3r.cli.demo --out outputs/demo $(DEMO_ARGS)
 
 # the back-end ablation study: small front-end, then one Hydra sweep over conf/experiment/ablation_* and
 # paper_backend, held-out table with 95 % intervals (outputs/ablations/{table.md,results.json,curves.png});
