@@ -134,3 +134,29 @@ def test_point_group_norm_accepts_a_single_point() -> None:
     wide = PointGroupNorm(32, 64, eps=1e-3)
     x = torch.randn(5, 64)
     torch.testing.assert_close(wide(x), torch.nn.functional.group_norm(x, 32, wide.weight, wide.bias, 1e-3))
+
+
+def test_mlp_in_place_gelu_at_inference_is_bit_identical_and_training_still_backprops() -> None:
+    from amb3r.models.backend.ptv3 import GELU, MLP
+
+    x0 = torch.randn(50, 8)
+    with torch.no_grad():  # in place at inference, the same values as nn.GELU
+        want0 = torch.nn.functional.gelu(x0)
+        h = x0.clone()
+        assert GELU()(h).data_ptr() == h.data_ptr() and torch.equal(h, want0)
+        with torch.autocast("cpu", dtype=torch.bfloat16):  # under autocast: out of place
+            h = x0.clone()
+            assert GELU()(h).data_ptr() != h.data_ptr() and torch.equal(h, x0)
+
+    torch.manual_seed(0)
+    mlp = MLP(16, 64).eval()
+    x = torch.randn(300, 16)
+    want = mlp.fc2(torch.nn.functional.gelu(mlp.fc1(x)))  # the out-of-place composition
+    with torch.no_grad():
+        got = mlp(x)
+    with torch.inference_mode():
+        got_inf = mlp(x)
+    assert torch.equal(got, want.detach()) and torch.equal(got_inf, want.detach())
+    y = mlp.train()(x.requires_grad_())  # with autograd the input of GELU is kept: no in-place op
+    y.square().sum().backward()
+    assert x.grad is not None and torch.isfinite(x.grad).all()

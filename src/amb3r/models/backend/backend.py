@@ -16,7 +16,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from amb3r.errors import InputError
-from amb3r.models.backend.ptv3 import PointTransformerV3
+from amb3r.models.backend.ptv3 import GELU, PointTransformerV3
 from amb3r.models.backend.voxel import knn_interpolate, voxelize
 from amb3r.models.backend.winograd import transform_weight, winograd_conv3x3
 
@@ -32,7 +32,7 @@ class ZeroConvBlock(nn.Module):
                  zero_init: bool = True):  # fmt: skip
         super().__init__()
         self.conv1 = nn.Conv2d(in_channels, mid_channels, kernel_size=1)
-        self.act = nn.GELU()
+        self.act = GELU()
         self.conv2 = nn.Conv2d(mid_channels, out_channels, kernel_size=1)
         self.zero_init = zero_init
         if zero_init:
@@ -207,7 +207,7 @@ class BackEnd(ZeroConvInjection, nn.Module):
             k_neighbors, voxel_size, patch_size, chunk_size
         )  # fmt: skip
         self.aligner = nn.Sequential(
-            nn.Linear(in_dim, in_dim // 2), nn.GELU(), nn.Linear(in_dim // 2, out_dim), nn.GELU()
+            nn.Linear(in_dim, in_dim // 2), GELU(), nn.Linear(in_dim // 2, out_dim), GELU()
         )
         cfg = {"in_channels": out_dim, **dict(ptv3 or {})}
         self.point_transformer = PointTransformerV3(**cfg)

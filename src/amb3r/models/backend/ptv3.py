@@ -113,11 +113,23 @@ class DropPath(nn.Module):
         return x * mask / keep
 
 
+class GELU(nn.GELU):
+    """Exact GELU that works in place when no gradient is recorded: at inference the back-end's
+    activations are memory-bound on the CPU, and a second (N, C) buffer per call costs more than the
+    arithmetic (the same values, bit for bit; with autograd the input is kept, as GELU's backward needs it).
+    Callers pass a tensor nothing else reads (a Linear's / norm's fresh output)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if torch.is_grad_enabled() or self.approximate != "none" or torch.is_autocast_enabled(x.device.type):
+            return super().forward(x)  # autocast: leave its casting rules to the out-of-place op
+        return torch.ops.aten.gelu_(x)
+
+
 class MLP(nn.Module):
     def __init__(self, channels: int, hidden: int, drop: float = 0.0):
         super().__init__()
         self.fc1 = nn.Linear(channels, hidden)
-        self.act = nn.GELU()
+        self.act = GELU()
         self.fc2 = nn.Linear(hidden, channels)
         self.drop = nn.Dropout(drop)
 
@@ -360,7 +372,7 @@ class SerializedPooling(nn.Module):
         self.pooling_depth = (stride - 1).bit_length()
         self.proj = nn.Linear(in_channels, out_channels)
         self.norm = nn.ModuleList([_group_norm(out_channels)])
-        self.act = nn.GELU()
+        self.act = GELU()
 
     def forward(self, point: PointLevel, perm: torch.Tensor | None) -> PointLevel:
         pd = self.pooling_depth if self.pooling_depth <= point.depth else 0
@@ -401,9 +413,9 @@ class SerializedUnpooling(nn.Module):
 
     def __init__(self, in_channels: int, skip_channels: int, out_channels: int):
         super().__init__()
-        self.proj = nn.Sequential(nn.Linear(in_channels, out_channels), _group_norm(out_channels), nn.GELU())
+        self.proj = nn.Sequential(nn.Linear(in_channels, out_channels), _group_norm(out_channels), GELU())
         self.proj_skip = nn.Sequential(
-            nn.Linear(skip_channels, out_channels), _group_norm(out_channels), nn.GELU()
+            nn.Linear(skip_channels, out_channels), _group_norm(out_channels), GELU()
         )
 
     def forward(self, point: PointLevel) -> PointLevel:
@@ -426,7 +438,7 @@ class Embedding(nn.Module):
             in_channels, embed_channels, 5, bias=False, indice_key="stem", impl=sparse_conv_impl
         )
         self.stem.norm = _group_norm(embed_channels)
-        self.stem.act = nn.GELU()
+        self.stem.act = GELU()
 
     def forward(self, point: PointLevel) -> PointLevel:
         s = self.stem
