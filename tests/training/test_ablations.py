@@ -139,6 +139,20 @@ def test_scene_types_pick_the_types_of_each_split(tmp_path) -> None:
         assert exc.value.code == 2, bad
 
 
+def test_relative_change_of_a_near_zero_baseline_is_undefined() -> None:
+    scenes = ["a", "a", "b", "b", "c", "c"]
+    base, other = [1e-4, 1e-4, 0.0, 2e-4, 1e-4, 0.0], [3e-4, 3e-4, 1e-4, 1e-4, 0.0, 5e-4]
+    assert paired_relative_bootstrap(base, other, scenes)["mean"] > 1.0  # +200 %: what min_base hides
+    d = paired_relative_bootstrap(base, other, scenes, min_base=0.01)
+    assert all(math.isnan(d[k]) for k in ("mean", "lo", "hi")) and not excludes_zero(d)
+    big = [0.5, 0.4, 0.6, 0.5, 0.3, 0.4]
+    kept = paired_relative_bootstrap(big, other, scenes, min_base=0.01)
+    assert math.isfinite(kept["mean"]) and kept["lo"] <= kept["mean"] <= kept["hi"]
+    # within groups, the floor applies to each group's own baseline
+    by = paired_relative_by_group([*big[:4], *base[4:]], other, scenes, ["x"] * 4 + ["y"] * 2, min_base=0.01)
+    assert math.isfinite(by["x"]["mean"]) and math.isnan(by["y"]["mean"])
+
+
 def test_scene_bootstrap_resamples_scenes_not_samples() -> None:
     # scene a: 3 samples at 1, scene b: 1 sample at 3 -> mean over scenes 2, not the sample mean 1.5
     r = scene_bootstrap([1.0, 1.0, 1.0, 3.0], ["a", "a", "a", "b"], rounds=500)

@@ -427,6 +427,7 @@ def summarise(evals: dict[str, dict[str, Any]], rounds: int) -> dict[str, Any]:
     """Mean over scenes with a 95 % scene-bootstrap interval per row and metric, and the paired relative
     change of each row against the front-end alone."""
     from amb3r.metrics.bootstrap import paired_relative_bootstrap, scene_bootstrap
+    from amb3r.training.metrics import RELATIVE_CHANGE_MIN_BASE
 
     scenes = evals["backend_3d"]["scenes"]
     for row, e in evals.items():
@@ -441,7 +442,7 @@ def summarise(evals: dict[str, dict[str, Any]], rounds: int) -> dict[str, Any]:
             if row != "frontend":
                 base = _row_values(evals, "frontend", col)
                 rows[row]["change_vs_frontend"][col] = paired_relative_bootstrap(
-                    base, vals, scenes, rounds=rounds
+                    base, vals, scenes, rounds=rounds, min_base=RELATIVE_CHANGE_MIN_BASE.get(col, 0.0)
                 )
     return {"rows": rows, "eval_samples": len(scenes), "eval_scenes": len(set(scenes)),
             "by_scene_type": by_scene_type(evals, rounds)}  # fmt: skip
@@ -452,6 +453,7 @@ def by_scene_type(evals: dict[str, dict[str, Any]], rounds: int) -> dict[str, An
     ``{type: {"samples", "scenes", "frontend": {col: mean}, "change_vs_frontend": {row: {col: ...}}}}``.
     None for eval files written before scene types were recorded (delete ``eval/`` to re-evaluate)."""
     from amb3r.metrics.bootstrap import paired_relative_by_group, scene_means
+    from amb3r.training.metrics import RELATIVE_CHANGE_MIN_BASE
 
     types = evals["backend_3d"].get("scene_types")
     if not types or any(e.get("scene_types") != types for e in evals.values()):
@@ -470,7 +472,9 @@ def by_scene_type(evals: dict[str, dict[str, Any]], rounds: int) -> dict[str, An
             out[kind]["frontend"][col] = float(means.mean()) if means.size else math.nan
         for row in evals:
             vals = _row_values(evals, row, col)
-            for kind, d in paired_relative_by_group(base, vals, scenes, types, rounds=rounds).items():
+            floor = RELATIVE_CHANGE_MIN_BASE.get(col, 0.0)
+            for kind, d in paired_relative_by_group(base, vals, scenes, types, rounds=rounds,
+                                                    min_base=floor).items():  # fmt: skip
                 out[kind]["change_vs_frontend"][row][col] = d
     return out
 
@@ -531,6 +535,8 @@ def _change(d: dict[str, float]) -> str:
     """A relative change in % with its interval; * when the interval excludes zero."""
     from amb3r.metrics.bootstrap import excludes_zero
 
+    if not math.isfinite(d["mean"]):
+        return "n/a"
     star = "*" if excludes_zero(d) else ""
     return f"{_fmt(100 * d['mean'], 1)}{star} [{_fmt(100 * d['lo'], 1)}, {_fmt(100 * d['hi'], 1)}]"
 

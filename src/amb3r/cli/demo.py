@@ -197,13 +197,16 @@ def backend_change(
     scene-bootstrap interval: over all held-out scenes and within each scene type (the back-ends'
     gains differ by scene type: docs/ablations.md). ``{"all" | type: {metric: {mean, lo, hi, scenes}}}``."""
     from amb3r.metrics.bootstrap import paired_relative_bootstrap, paired_relative_by_group
+    from amb3r.training.metrics import RELATIVE_CHANGE_MIN_BASE
 
     change: dict[str, dict[str, dict[str, float]]] = {"all": {}}
     for c in COLUMNS:
         base = [x[c] for x in rows["frontend"]]
         other = [x[c] for x in rows["backend"]]
-        change["all"][c] = paired_relative_bootstrap(base, other, scenes, rounds=rounds)
-        for kind, d in paired_relative_by_group(base, other, scenes, types, rounds=rounds).items():
+        floor = RELATIVE_CHANGE_MIN_BASE.get(c, 0.0)
+        change["all"][c] = paired_relative_bootstrap(base, other, scenes, rounds=rounds, min_base=floor)
+        for kind, d in paired_relative_by_group(base, other, scenes, types, rounds=rounds,
+                                                min_base=floor).items():  # fmt: skip
             change.setdefault(kind, {})[c] = d
     return change
 

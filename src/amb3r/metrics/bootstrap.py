@@ -81,10 +81,13 @@ def paired_relative_bootstrap(
     rounds: int = 2000,
     level: float = 0.95,
     seed: int = 0,
+    min_base: float = 0.0,
 ) -> dict[str, float]:
     """Relative change ``(mean(other) - mean(base)) / mean(base)`` (a fraction) of two systems scored on
     the same samples, with a paired scene bootstrap interval (each resample draws the same scenes for
-    both). Only scenes where both have a finite mean take part.
+    both). Only scenes where both have a finite mean take part. Where ``|mean(base)| <= min_base`` the
+    change is undefined (NaN), and such resamples are left out: a relative change of a near-zero score
+    (a camera AUC of 1e-4) is noise, not a measurement.
 
     Returns:
         ``mean``, ``lo``, ``hi`` (fractions; NaN where undefined) and ``scenes`` (G).
@@ -98,12 +101,13 @@ def paired_relative_bootstrap(
         return {"mean": float("nan"), "lo": float("nan"), "hi": float("nan"), "scenes": 0}
     b = np.asarray([mb[nb.index(s)] for s in common])
     o = np.asarray([mo[no.index(s)] for s in common])
-    if b.mean() == 0:  # no relative change of a zero mean
+    if abs(b.mean()) <= min_base:  # no relative change of a zero (or near-zero) mean
         return {"mean": float("nan"), "lo": float("nan"), "hi": float("nan"), "scenes": len(common)}
     idx = _draws(len(common), rounds, seed)
+    bm = b[idx].mean(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
-        rel = (o[idx].mean(axis=1) - b[idx].mean(axis=1)) / b[idx].mean(axis=1)
-    rel = rel[np.isfinite(rel)]  # a resample of only zero-mean scenes has no relative change
+        rel = (o[idx].mean(axis=1) - bm) / bm
+    rel = rel[np.isfinite(rel) & (np.abs(bm) > min_base)]  # resamples of (near-)zero-mean scenes: none
     a = (1.0 - level) / 2.0
     lo, hi = (
         (float(np.quantile(rel, a)), float(np.quantile(rel, 1 - a))) if rel.size else (math.nan, math.nan)
@@ -119,6 +123,7 @@ def paired_relative_by_group(
     rounds: int = 2000,
     level: float = 0.95,
     seed: int = 0,
+    min_base: float = 0.0,
 ) -> dict[str, dict[str, float]]:
     """:func:`paired_relative_bootstrap` within each group (one label per sample, e.g. the scene type):
     ``{group: {mean, lo, hi, scenes}}`` in sorted group order; each interval resamples that group's scenes.
@@ -129,7 +134,8 @@ def paired_relative_by_group(
     for g in sorted(set(groups)):
         idx = [i for i, t in enumerate(groups) if t == g]
         out[g] = paired_relative_bootstrap(
-            [base[i] for i in idx], [other[i] for i in idx], [scenes[i] for i in idx], rounds, level, seed
+            [base[i] for i in idx], [other[i] for i in idx], [scenes[i] for i in idx], rounds, level, seed,
+            min_base,
         )
     return out
 

@@ -24,6 +24,9 @@ from amb3r.metrics import camera_pose_metrics, median_norm_scale, videodepth_met
 __all__ = ["METRIC_NAMES", "sample_metrics", "batch_metrics", "median_normalised_l1", "relative_change_avg"]
 
 METRIC_NAMES = ("abs_rel", "delta_1_25", "pointmap_err", "auc_30", "metric_scale_err")
+# the smallest baseline mean a relative change is reported against (the study's and the demo's tables):
+# below an AUC@30 of 0.01 the camera has failed (turntables: ~1e-4) and 1e-4 -> 3e-4 would read +200 %
+RELATIVE_CHANGE_MIN_BASE = {"auc_30": 0.01}
 
 
 def _np(x: torch.Tensor) -> np.ndarray:
