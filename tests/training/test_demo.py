@@ -16,8 +16,9 @@ REPO = Path(__file__).resolve().parents[2]
 def test_demo_runs_all_stages_and_writes_results(tmp_path) -> None:
     env = dict(os.environ, OMP_NUM_THREADS="1", WANDB_MODE="offline")
     cmd = [sys.executable, "-m", "amb3r.cli.demo", "--out", str(tmp_path), "--scale", "0.02",
-           "--train-scenes", "2", "--val-scenes", "1", "--eval-samples", "2", "--threads", "1",
-           "--frontend-scene-types", "indoor,driving", "--scene-types", "object", "--seed", "3"]  # fmt: skip
+           "--train-scenes", "2", "--val-scenes", "1", "--test-scenes", "1", "--eval-samples", "2",
+           "--threads", "1", "--frontend-scene-types", "indoor,driving", "--scene-types", "object",
+           "--seed", "3"]  # fmt: skip
     run = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, (run.stdout + run.stderr)[-3000:]
     report = json.loads((tmp_path / "results.json").read_text())
@@ -43,12 +44,17 @@ def test_demo_runs_all_stages_and_writes_results(tmp_path) -> None:
         assert "\nseed: 3\n" in (tmp_path / stage / ".hydra" / "config.yaml").read_text(), stage
     assert "frontend" in run.stdout and "backend" in run.stdout  # the printed table
     # the scene types asked for: the front-end's scenes, the back-end's and the held-out ones
-    from amb3r.data.shards import read_index
+    from amb3r.data.shards import iter_shard, read_index
 
     assert report["scene_types"] == {"frontend": ["indoor", "driving"], "backend_and_eval": ["object"]}
     data = tmp_path / "data" / "synthetic"
-    types = {s: read_index(data / s)["scene_types"] for s in ("train", "val", "backend")}
-    assert types == {"train": {"indoor": 1, "driving": 1}, "val": {"object": 1}, "backend": {"object": 16}}
+    types = {s: read_index(data / s)["scene_types"] for s in ("train", "val", "backend", "test")}
+    assert types == {"train": {"indoor": 1, "driving": 1}, "val": {"object": 1}, "backend": {"object": 16},
+                     "test": {"object": 1}}  # fmt: skip
+    # the evaluation's scenes are the test split's, which no stage trained or selected on
+    shards = read_index(data / "test")["shards"]
+    test_scenes = {c.meta["scene"] for sh in shards for c in iter_shard(sh["url"])}
+    assert set(report["eval_scenes"]) == test_scenes
     assert set(change) == {"all", "object"}
     # a rerun into the same folder asking for other scene types: refused, not a silent reuse of the data
     again = subprocess.run([*cmd[:3], "--out", str(tmp_path), "--scene-types", "indoor"], cwd=REPO, env=env,

@@ -118,14 +118,17 @@ def parse_scene_types(value: Any, what: str) -> list[str]:
 
 def make_data(data_dir: Path, train_scenes: int, val_scenes: int, env: dict[str, str],
               backend_scenes: int = 0, scene_types: list[str] | None = None,
-              frontend_scene_types: list[str] | None = None) -> None:  # fmt: skip
-    """Synthetic shards under ``data_dir/synthetic/{train,val,backend}``: the front-end's training scenes
-    (of ``frontend_scene_types``), the held-out evaluation scenes and the back-end stage's own training
-    scenes (of ``scene_types``), one seed each; ``None`` is all four types."""
+              frontend_scene_types: list[str] | None = None, test_scenes: int = 0) -> None:  # fmt: skip
+    """Synthetic shards under ``data_dir/synthetic/{train,val,backend,test}``: the front-end's training
+    scenes (of ``frontend_scene_types``), the validation scenes (curves, checkpoint selection), the back-end
+    stage's own training scenes and the held-out evaluation scenes, seen by no stage (of ``scene_types``),
+    one seed each; ``None`` is all four types."""
     splits = [("train", train_scenes, 0), ("val", val_scenes, 1)]
     if backend_scenes > 0:
         splits.append(("backend", backend_scenes, 2))
-    types = {"val": scene_types, "backend": scene_types, "train": frontend_scene_types}
+    if test_scenes > 0:
+        splits.append(("test", test_scenes, 3))
+    types = {"val": scene_types, "backend": scene_types, "test": scene_types, "train": frontend_scene_types}
     make_shards(data_dir, splits, env, scene_types={k: v for k, v in types.items() if v})
 
 
@@ -150,7 +153,8 @@ def train_stage(task: str, out: Path, data_dir: Path, scale: float, extra: list[
 
 
 def evaluate(checkpoint: Path, data_dir: Path, samples: int, views: int) -> dict[str, dict[str, float]]:
-    """Front-end alone vs with the back-end on held-out scenes (the trained AMB3R with its scale head)."""
+    """Front-end alone vs with the back-end on the held-out ``test`` scenes (the trained AMB3R with its
+    scale head); no stage saw them, not even for checkpoint selection (that is ``val``)."""
     import numpy as np
     import torch
     from hydra import compose, initialize_config_dir
@@ -169,7 +173,7 @@ def evaluate(checkpoint: Path, data_dir: Path, samples: int, views: int) -> dict
     model.eval()
     w, h = cfg.data.val_resolution
     ds = ShardTrainingSet(
-        [{"name": "synthetic", "path": str(data_dir / "synthetic" / "val")}], samples_per_epoch=samples,
+        [{"name": "synthetic", "path": str(data_dir / "synthetic" / "test")}], samples_per_epoch=samples,
         batch_size=1, views=(views, views), resolutions=[(w, h)], shuffle_buffer=1, seed=12345,
     )  # fmt: skip
     rows: dict[str, list[dict[str, float]]] = {r: [] for r in ROWS}
@@ -187,6 +191,7 @@ def evaluate(checkpoint: Path, data_dir: Path, samples: int, views: int) -> dict
         out[r] = {c: float(np.nanmean([x[c] for x in items])) for c in COLUMNS}
         out[r]["samples"] = len(items)
     out["change"] = backend_change(rows, scenes, types)
+    out["scenes"] = sorted(set(scenes))
     return out
 
 
@@ -238,7 +243,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--out", default="outputs/demo", help="output folder (results.json, runs, logs)")
     p.add_argument("--scale", type=float, default=1.0, help="training samples per stage x this")
     p.add_argument("--train-scenes", type=int, default=32)
-    p.add_argument("--val-scenes", type=int, default=32)
+    p.add_argument("--val-scenes", type=int, default=32, help="validation scenes (checkpoint selection)")
+    p.add_argument("--test-scenes", type=int, default=32, help="held-out evaluation scenes")
     p.add_argument("--backend-scenes", type=int, default=None,
                    help="the back-end stage's own training scenes (default: 8 x --train-scenes)")  # fmt: skip
     p.add_argument("--eval-samples", type=int, default=64)
@@ -253,8 +259,10 @@ def main(argv: list[str] | None = None) -> dict:
     ft = a.frontend_scene_types
     front_types = parse_scene_types(ft, f"--frontend-scene-types={ft}")
     types = parse_scene_types(a.scene_types, f"--scene-types={a.scene_types}")
-    if a.scale <= 0 or min(a.train_scenes, a.val_scenes, a.eval_samples, a.threads) < 1 or a.seed < 0:
-        fail("--scale must be > 0, --train-scenes, --val-scenes, --eval-samples, --threads at least 1 and "
+    if a.scale <= 0 or min(a.train_scenes, a.val_scenes, a.test_scenes, a.eval_samples, a.threads) < 1 \
+            or a.seed < 0:
+        fail("--scale must be > 0, --train-scenes, --val-scenes, --test-scenes, --eval-samples, --threads at "
+             "least 1 and "
              "--seed >= 0")  # fmt: skip
     out = Path(a.out).resolve()
     data_dir = out / "data"
@@ -264,7 +272,7 @@ def main(argv: list[str] | None = None) -> dict:
     t0 = time.time()
     print(f"[demo] synthetic shards -> {data_dir}", flush=True)
     backend_scenes = 8 * a.train_scenes if a.backend_scenes is None else a.backend_scenes
-    make_data(data_dir, a.train_scenes, a.val_scenes, env, backend_scenes, types, front_types)
+    make_data(data_dir, a.train_scenes, a.val_scenes, env, backend_scenes, types, front_types, a.test_scenes)
     stages = {}
     print("[demo] 1/3 front-end (task=frontend)", flush=True)
     seed = [f"seed={a.seed}"]
@@ -293,6 +301,7 @@ def main(argv: list[str] | None = None) -> dict:
            for r in ROWS},
         "auc_30": {r: results[r]["auc_30"] for r in ROWS},
         "eval_samples": results["frontend"]["samples"],
+        "eval_scenes": results["scenes"],
         # relative change, 95 % paired scene-bootstrap interval: over all held-out scenes and per scene type
         "change_vs_frontend": results["change"],
         "backend_improves": {
