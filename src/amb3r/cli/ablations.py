@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from amb3r.cli._common import fail
-from amb3r.cli.demo import _run, make_shards, parse_scene_types
+from amb3r.cli.demo import SCENE_TYPES, _run, make_shards, parse_scene_types
 from amb3r.utils.files import atomic_write_json, atomic_write_text
 
 # table row -> the experiment config the sweep runs for it (conf/experiment/<name>.yaml)
@@ -69,10 +69,7 @@ ROW_NOTES = {
 
 # the scene types each split's scenes cycle through (data_prep.synthetic scene_types=): the front-end's
 # training split, and the back-end / validation / test splits (a study on one type keeps the front-end)
-_ALL_TYPES = {
-    "frontend_scene_types": ["indoor", "object", "driving", "outdoor"],
-    "scene_types": ["indoor", "object", "driving", "outdoor"],
-}
+_ALL_TYPES = {"frontend_scene_types": list(SCENE_TYPES), "scene_types": list(SCENE_TYPES)}
 # samples are per epoch; views are (min, max) frames per training sample
 SIZES: dict[str, dict[str, Any]] = {
     "tiny": {
