@@ -24,6 +24,7 @@ import json
 import os
 import platform
 import re
+import resource
 import shutil
 import statistics
 import subprocess
@@ -214,6 +215,7 @@ def _instrument(pkg: str, be: torch.nn.Module, clock: _Clock) -> None:
 
 
 PTV3_PARTS = ("  sparse conv", "  attention", "  MLP", "  pooling")
+CPU_KEYS = ("user_s", "sys_s", "minor_faults")  # per call, from getrusage
 
 
 def released_worker(frames: int, threads: int, repeats: int) -> dict:
@@ -242,10 +244,16 @@ def released_worker(frames: int, threads: int, repeats: int) -> dict:
     def call(name: str) -> None:
         be, clock = models[name], clocks[name]
         clock.t = {}
+        r0 = resource.getrusage(resource.RUSAGE_SELF)
         t0 = time.perf_counter()
         fmap = be.voxel_feature_map(enc, dec, world)
         be.pre_injection(fmap, 1)
         clock.t["total"] = time.perf_counter() - t0
+        r1 = resource.getrusage(resource.RUSAGE_SELF)
+        # the CPU time split: system time is mostly first-touch page faults of fresh large buffers,
+        # a count that the host's load does not move (unlike wall time)
+        clock.t.update(user_s=r1.ru_utime - r0.ru_utime, sys_s=r1.ru_stime - r0.ru_stime,
+                       minor_faults=r1.ru_minflt - r0.ru_minflt)  # fmt: skip
         clock.t["  other"] = clock.t["PTv3"] - sum(clock.t.get(k, 0.0) for k in PTV3_PARTS)
         calls[name].append(dict(clock.t))
         outputs[name] = fmap
@@ -273,6 +281,7 @@ def released_worker(frames: int, threads: int, repeats: int) -> dict:
         **{
             name: {
                 "stages": {k: statistics.median(c.get(k, 0.0) for c in timed[name]) for k in STAGES},
+                "cpu": {k: statistics.median(c[k] for c in timed[name]) for k in CPU_KEYS},
                 "first_call_rss_rise_mib": rise[name],
                 "calls": len(timed[name]),
             }
@@ -364,6 +373,15 @@ def released_table(row: dict) -> str:
         f"{po['first_call_rss_rise_mib']:.0f} MiB, previous +{pb['first_call_rss_rise_mib']:.0f} MiB above "
         f"it; max |ours - previous| / max|previous| = {row['max_rel_diff']:.2e}"
     )
+    if "cpu" in po and "cpu" in pb:  # rows written before the CPU split was recorded have none
+        lines.append(
+            "per call: "
+            + "; ".join(
+                f"{n} user {r['cpu']['user_s']:.2f} s, sys {r['cpu']['sys_s']:.2f} s, "
+                f"{r['cpu']['minor_faults'] / 1e3:.0f}k minor page faults"
+                for n, r in (("previous", pb), ("ours", po))
+            )
+        )
     lines.append(
         f"ours / previous (same run) = {ratio:.3f}; x {PREVIOUS_OVER_OFFICIAL} (previous / official, "
         f"issue #19) = {ratio * PREVIOUS_OVER_OFFICIAL:.3f} of the official time"

@@ -160,3 +160,36 @@ def test_mlp_in_place_gelu_at_inference_is_bit_identical_and_training_still_back
     y = mlp.train()(x.requires_grad_())  # with autograd the input of GELU is kept: no in-place op
     y.square().sum().backward()
     assert x.grad is not None and torch.isfinite(x.grad).all()
+
+
+def test_mlp_row_chunks_at_inference_equal_the_whole(monkeypatch: pytest.MonkeyPatch) -> None:
+    from amb3r.models.backend.ptv3 import MLP
+
+    torch.manual_seed(1)
+    mlp = MLP(16, 64).eval()
+    x = torch.randn(300, 16)
+    want = mlp(x)  # autograd on: one pass over all rows
+    monkeypatch.setattr(MLP, "INFERENCE_CHUNK_ELEMENTS", 64 * 7)  # 7 rows a chunk, a 6-row tail
+    with torch.no_grad():
+        got = mlp(x)
+    assert got.shape == want.shape
+    # row for row the same products; a GEMM may block 7 rows differently from 300: 1e-6
+    torch.testing.assert_close(got, want.detach(), rtol=1e-6, atol=1e-6)
+
+
+def test_residual_adds_in_place_only_without_autograd() -> None:
+    from amb3r.models.backend.ptv3 import residual
+
+    shortcut, branch = torch.randn(5, 4), torch.randn(5, 4)
+    want, s0 = shortcut + branch, shortcut.clone()
+    with torch.no_grad():
+        b = branch.clone()
+        out = residual(shortcut, b)
+        assert out.data_ptr() == b.data_ptr() and torch.equal(out, want) and torch.equal(shortcut, s0)
+    b = branch.clone().requires_grad_()
+    out = residual(shortcut, b)
+    assert out.data_ptr() != b.data_ptr() and torch.equal(b.detach(), branch)
+    out.sum().backward()
+    assert torch.equal(b.grad, torch.ones(5, 4))
+    with torch.no_grad():  # a broadcast branch is never written into
+        assert residual(shortcut, torch.ones(4)).shape == (5, 4)

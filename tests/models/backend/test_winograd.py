@@ -32,6 +32,17 @@ def test_winograd_matches_float64_conv(m: int, hw: tuple[int, int]) -> None:
     assert _rel(no_bias, F.conv2d(x.double(), w.double(), None, padding=1)) < 3e-5
 
 
+def test_filter_transform_into_a_reused_buffer() -> None:
+    g = torch.Generator().manual_seed(2)
+    w1, w2 = torch.randn(12, 8, 3, 3, generator=g), torch.randn(12, 8, 3, 3, generator=g)
+    u1 = transform_weight(w1)
+    fresh = transform_weight(w2).clone()
+    u2 = transform_weight(w2, out=u1)  # the DownBlock's convs share one buffer
+    assert u2.data_ptr() == u1.data_ptr() and torch.equal(u2, fresh)
+    other = transform_weight(torch.randn(12, 6, 3, 3, generator=g), out=u1)  # another shape: a new one
+    assert other.shape == (36, 6, 12) and other.data_ptr() != u1.data_ptr()
+
+
 def test_winograd_rejects_a_filter_of_another_tile_size() -> None:
     w = torch.randn(8, 4, 3, 3)
     with pytest.raises(ValueError, match="F\\(4x4"):

@@ -103,9 +103,13 @@ class DownBlock(nn.Module):
                 x = x.contiguous()
             return self.net(x)
         # the Winograd tiles are read channels-last: a channels-last view (the back-end's) needs no copy
+        u = None  # one filter-transform buffer for the equal-shaped convs (151 MB at 1024 channels)
         for layer in self.net:
             if isinstance(layer, nn.Conv2d) and layer.stride == (1, 1):
-                x = winograd_conv3x3(x, transform_weight(layer.weight, m=4), layer.bias, m=4)
+                u = transform_weight(layer.weight, m=4, out=u)
+                x = winograd_conv3x3(x, u, layer.bias, m=4)
+            elif isinstance(layer, nn.ReLU):
+                x = torch.relu_(x)  # the conv's fresh output
             else:
                 x = layer(x)
         return x

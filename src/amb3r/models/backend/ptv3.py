@@ -125,7 +125,22 @@ class GELU(nn.GELU):
         return torch.ops.aten.gelu_(x)
 
 
+def residual(shortcut: torch.Tensor, branch: torch.Tensor) -> torch.Tensor:
+    """``shortcut + branch``; without autograd added into ``branch`` (a fresh tensor of the caller's that
+    nothing else reads): one (N, C) allocation less per residual, whose page faults are most of an add's
+    cost at 1024 channels. Same values (addition commutes exactly)."""
+    if torch.is_grad_enabled() or branch.dtype != shortcut.dtype or branch.shape != shortcut.shape:
+        return shortcut + branch
+    return branch.add_(shortcut)
+
+
 class MLP(nn.Module):
+    """fc1 → GELU → fc2 over (N, C) rows. On the CPU without autograd the rows go through in chunks of
+    ``INFERENCE_CHUNK_ELEMENTS // hidden`` into one output buffer: the (N, 4C) hidden activation (248 MB
+    at the released model's finest level) becomes one reused 16 MB block, with the same values per row."""
+
+    INFERENCE_CHUNK_ELEMENTS = 1 << 22
+
     def __init__(self, channels: int, hidden: int, drop: float = 0.0):
         super().__init__()
         self.fc1 = nn.Linear(channels, hidden)
@@ -134,7 +149,15 @@ class MLP(nn.Module):
         self.drop = nn.Dropout(drop)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.drop(self.fc2(self.drop(self.act(self.fc1(x)))))
+        rows = max(1, self.INFERENCE_CHUNK_ELEMENTS // self.fc1.out_features)
+        plain = torch.is_grad_enabled() or x.device.type != "cpu" or torch.is_autocast_enabled("cpu")
+        if plain or x.dim() != 2 or x.shape[0] <= 2 * rows or x.dtype != self.fc2.weight.dtype:
+            return self.drop(self.fc2(self.drop(self.act(self.fc1(x)))))
+        out = x.new_empty(x.shape[0], self.fc2.out_features)
+        for i in range(0, x.shape[0], rows):
+            h = self.act(self.fc1(x[i : i + rows]))  # dropout is the identity without autograd's training
+            torch.addmm(self.fc2.bias, h, self.fc2.weight.t(), out=out[i : i + rows])
+        return out
 
 
 def _windows(counts: list[int], patch_size: int, device: torch.device) -> dict:
@@ -256,7 +279,8 @@ class SerializedAttention(nn.Module):
         order = point.order[self.order_index][win["pad"]]  # padded slot -> voxel row
         inverse = win["unpad"][point.inverse[self.order_index]]  # voxel row -> its padded slot
         # gather the (N, C) input rather than the (P, 3C) projection: a third of the copy
-        qkv = self.qkv(point.feat[order])  # (P, 3C)
+        # row gathers as index_select: a plain row copy, unlike advanced indexing (3-13x at 64-256 channels)
+        qkv = self.qkv(point.feat.index_select(0, order))  # (P, 3C)
         drop = self.attn_drop if self.training else 0.0
         if self._use_flash(qkv):  # pragma: no cover - needs CUDA + flash-attn
             import flash_attn
@@ -278,13 +302,13 @@ class SerializedAttention(nn.Module):
                 qkv = qkv.float()
             if not win["short"]:  # every window full: the padded sequence is the windows, no index copies
                 out = self._attend(qkv, K, drop).to(dtype)
-                return self.proj_drop(self.proj(out[inverse]))
+                return self.proj_drop(self.proj(out.index_select(0, inverse)))
             out = qkv.new_empty(qkv.shape[0], C, dtype=dtype)
             if win["full"].numel():
                 out[win["full"].flatten()] = self._attend(qkv[win["full"].flatten()], K, drop).to(out.dtype)
             for a, b in win["short"]:
                 out[a:b] = self._attend(qkv[a:b], b - a, drop).to(out.dtype)
-        return self.proj_drop(self.proj(out[inverse]))
+        return self.proj_drop(self.proj(out.index_select(0, inverse)))
 
     def _attend(self, qkv: torch.Tensor, K: int, drop: float) -> torch.Tensor:
         """(W·K, 3C) packed windows -> (W·K, C)."""
@@ -344,14 +368,14 @@ class Block(nn.Module):
     def forward(self, point: PointLevel) -> PointLevel:
         conv, lin, ln = self.cpe
         conv_in = point.conv_feat if point.conv_feat is not None else point.feat
-        feat = point.feat + ln(lin(conv(conv_in, point.sites, point.cache)))
+        feat = residual(point.feat, ln(lin(conv(conv_in, point.sites, point.cache))))
         x = self.norm1[0](feat) if self.pre_norm else feat
         point.feat = x
-        feat = feat + self.drop_path(self.attn(point))
+        feat = residual(feat, self.drop_path(self.attn(point)))
         if not self.pre_norm:
             feat = self.norm1[0](feat)
         x = self.norm2[0](feat) if self.pre_norm else feat
-        feat = feat + self.drop_path(self.mlp[0](x))
+        feat = residual(feat, self.drop_path(self.mlp[0](x)))
         if not self.pre_norm:
             feat = self.norm2[0](feat)
         point.feat = feat
@@ -423,7 +447,7 @@ class SerializedUnpooling(nn.Module):
         if parent is None or cluster is None:
             raise InputError("PTv3 unpooling reached a level without a pooling parent")
         skip = self.proj_skip(parent.feat)
-        parent.feat = skip + self.proj(point.feat)[cluster]
+        parent.feat = residual(skip, self.proj(point.feat).index_select(0, cluster))
         parent.conv_feat = skip  # the reference's sparse tensor still holds the skip branch only
         return parent
 

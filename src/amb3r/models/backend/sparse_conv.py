@@ -101,14 +101,24 @@ def submanifold_conv(
     gather_first = not (torch.is_grad_enabled() and (feat.requires_grad or weight.requires_grad))
     # The centre offset maps every site to itself: one dense matmul.
     out = feat @ w[:, centre].t()
+    if gather_first:
+        # one gather buffer and one product buffer for all offsets: a fresh (pairs, C) tensor per offset
+        # is a fresh mapping from the allocator, and its page faults cost as much as the gather itself
+        n_max = max((rows.numel() for o, (rows, _) in enumerate(pairs) if o != centre), default=0)
+        gathered = feat.new_empty(n_max, C_in)
+        contrib = out.new_empty(n_max, C_out)
     for o, (rows, src) in enumerate(pairs):
-        if o == centre or rows.numel() == 0:
+        n = rows.numel()
+        if o == centre or n == 0:
             continue
         wo = w[:, o].t()
-        contrib = feat[src] @ wo if gather_first else (feat @ wo)[src]
-        out.index_add_(0, rows, contrib.to(out.dtype))  # mm's backward does not need `out`
+        if gather_first:
+            part = torch.mm(torch.index_select(feat, 0, src, out=gathered[:n]), wo, out=contrib[:n])
+        else:
+            part = (feat @ wo)[src]
+        out.index_add_(0, rows, part.to(out.dtype))  # mm's backward does not need `out`
     if bias is not None:
-        out = out + bias.to(out.dtype)
+        out += bias.to(out.dtype)  # `out` is this function's own tensor
     return out
 
 

@@ -62,18 +62,22 @@ def _combine(coefs: list[float], terms: list[torch.Tensor], out: torch.Tensor | 
     return out
 
 
-def transform_weight(weight: torch.Tensor, m: int = 4) -> torch.Tensor:
+def transform_weight(weight: torch.Tensor, m: int = 4, out: torch.Tensor | None = None) -> torch.Tensor:
     """``U = G g Gᵀ`` of a ``(K, C, 3, 3)`` filter as an ``(α², C, K)`` view (memory ``(α², K, C)``).
 
-    One product ``(G ⊗ G) @ g`` with the 9 filter taps as the inner dimension (~0.13 s for 1024×1024
-    channels on one core, no copy of the filter); the result is not kept between calls (4× the
-    filter's memory per conv).
+    One product ``(G ⊗ G) @ g`` with the 9 filter taps as the inner dimension (no copy of the filter);
+    the result is not kept between calls (4× the filter's memory per conv). ``out``: an earlier result
+    of the same shape whose memory is reused (writing a fresh 151 MB buffer costs more than the product).
     """
     g = torch.tensor(TRANSFORMS[m]["G"], dtype=torch.float64)
     gg = torch.kron(g, g).to(device=weight.device, dtype=weight.dtype)  # (α², 9): [a·α+b, i·3+j]
     K, C = weight.shape[:2]
     a = m + 2
-    return (gg @ weight.detach().reshape(K * C, 9).T).view(a * a, K, C).transpose(1, 2)
+    buf = None
+    if out is not None and out.shape == (a * a, C, K) and out.dtype == weight.dtype:
+        buf = out.transpose(1, 2).reshape(a * a, K * C)  # a view: `out` is a transposed contiguous buffer
+    buf = torch.mm(gg, weight.detach().reshape(K * C, 9).T, out=buf)
+    return buf.view(a * a, K, C).transpose(1, 2)
 
 
 def winograd_conv3x3(
@@ -101,27 +105,31 @@ def winograd_conv3x3(
     bt, at = TRANSFORMS[m]["BT"], TRANSFORMS[m]["AT"]
     nh, nw = -(-H // m), -(-W // m)  # tiles per column / row (the last ones overhang, zero-padded)
     y = x.new_empty(N, K, H, W)
+    # work buffers allocated once and reused by every chunk (fresh ones per image cost their page faults)
+    n = min(chunk, N)
+    xp = x.new_zeros(n, m * nh + 2, m * nw + 2, C)  # the border and the overhang stay zero
+    v = x.new_empty(a * a, n * nh * nw, C)
+    prod = x.new_empty(a * a, n * nh * nw, K)
+    rows = [x.new_empty(n, nh, nw, max(C, K)) for _ in range(a)]
+    out = x.new_empty(n, nh, m, nw, m, K)
     for n0 in range(0, N, chunk):
         xs = x[n0 : n0 + chunk]
         n = xs.shape[0]
         # channels-last, zero-padded by 1 (and to whole tiles): tile (i, j) starts at row m·i, column m·j
-        xp = x.new_zeros(n, m * nh + 2, m * nw + 2, C)
-        xp[:, 1 : H + 1, 1 : W + 1].copy_(xs.permute(0, 2, 3, 1))
-        d = [[xp[:, r::m, c::m][:, :nh, :nw] for c in range(a)] for r in range(a)]  # tile element (r, c)
-        v = x.new_empty(a, a, n, nh, nw, C)
+        xp[:n, 1 : H + 1, 1 : W + 1].copy_(xs.permute(0, 2, 3, 1))
+        d = [[xp[:n, r::m, c::m][:, :nh, :nw] for c in range(a)] for r in range(a)]  # tile element (r, c)
+        vn = v[:, : n * nh * nw].view(a, a, n, nh, nw, C)
         for i in range(a):  # V = Bᵀ d B, rows then columns
-            rows = [_combine(bt[i], [d[r][c] for r in range(a)]) for c in range(a)]
+            r_i = [_combine(bt[i], [d[r][c] for r in range(a)], out=rows[c][:n, ..., :C]) for c in range(a)]
             for j in range(a):
-                _combine(bt[j], rows, out=v[i, j])
-        prod = torch.bmm(v.view(a * a, n * nh * nw, C), u).view(a, a, n, nh, nw, K)
-        del v
-        out = x.new_empty(n, nh, m, nw, m, K)
+                _combine(bt[j], r_i, out=vn[i, j])
+        pn = torch.bmm(v[:, : n * nh * nw], u, out=prod[:, : n * nh * nw]).view(a, a, n, nh, nw, K)
+        on = out[:n]
         for p in range(m):  # Y = Aᵀ M A
-            rows = [_combine(at[p], [prod[i, j] for i in range(a)]) for j in range(a)]
+            r_p = [_combine(at[p], [pn[i, j] for i in range(a)], out=rows[j][:n, ..., :K]) for j in range(a)]
             for q in range(m):
-                _combine(at[q], rows, out=out[:, :, p, :, q])
-        del prod
-        y[n0 : n0 + n] = out.view(n, nh * m, nw * m, K)[:, :H, :W].permute(0, 3, 1, 2)
+                _combine(at[q], r_p, out=on[:, :, p, :, q])
+        y[n0 : n0 + n] = on.view(n, nh * m, nw * m, K)[:, :H, :W].permute(0, 3, 1, 2)
     if bias is not None:
         y += bias.view(1, K, 1, 1)
     return y
