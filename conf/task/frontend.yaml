@@ -20,3 +20,5 @@ optimizer:
   warmup_epochs: 1
 # VGGT weights to start from (fine-tuning); null: from scratch
 checkpoint: null
+# all: the whole front-end; heads: only the camera / depth / point heads (the aggregator frozen)
+trainable: all

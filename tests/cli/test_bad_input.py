@@ -134,6 +134,8 @@ def test_every_recipe_refuses_impossible_settings(module, extra, expected, seq, 
     (["data.sample.jitter_p=1.5"], "data.sample.jitter_p=1.5 is not allowed"),
     (["trainer.accumulate_grad_batches=0"], "trainer.accumulate_grad_batches=0 is not allowed"),
     (["trainer.max_steps=3", "trainer.limit_train_batches=2", "trainer.val_check_interval=1"], None),
+    (["task=frontend", "task.trainable=encoder"], "task.trainable='encoder' is not allowed"),
+    (["task=frontend", "task.trainable=heads"], None),
 ])
 def test_train_schema(overrides, expected):
     """The train schema on the composed config (no run): every Trainer flag is settable without ``+``."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from amb3r.errors import InputError
 from amb3r.training import BackendModule, FrontendModule, ScaleHeadModule
 from amb3r.training.optim import build_optimizer
 from training import fits
@@ -51,6 +52,22 @@ def test_frontend_step_trains_every_parameter_but_the_unused_mask_token(batch) -
             assert not p.requires_grad and p.grad is None and not changed
         else:
             assert p.requires_grad and changed, f"{name} did not change"
+
+
+def test_frontend_heads_only_step_keeps_the_aggregator_frozen(batch) -> None:
+    module = FrontendModule(make_vggt(), optimizer={"lr": 1e-3, "weight_decay": 0.0}, trainable="heads")
+    params = dict(module.named_parameters())
+    before = _snapshot(module)
+    _steps(module, batch, 1)
+    heads = ("model.camera_head.", "model.depth_head.", "model.point_head.")
+    for name, p in params.items():
+        changed = not torch.equal(before[name], p.detach())
+        if name.startswith(heads):
+            assert p.requires_grad and changed, f"{name} did not change"
+        else:
+            assert not p.requires_grad and not changed, f"{name} changed"
+    with pytest.raises(InputError, match="task.trainable"):
+        FrontendModule(make_vggt(), trainable="aggregator")
 
 
 def test_backend_steps_train_only_the_backend(batch) -> None:

@@ -148,6 +148,7 @@ SCHEMAS: dict[str, dict[str, Rule]] = {
         "task.optimizer.lr": pos(), "task.optimizer.min_lr": nonneg(),
         "task.optimizer.weight_decay": nonneg(),
         "task.optimizer.warmup_epochs": nonneg(), "task.optimizer.warmup_steps": nonneg_int(),
+        "task.trainable": choice("all", "heads"),  # task=frontend
         "trainer.max_epochs": steps_or_unbounded(), "trainer.max_steps": steps_or_unbounded(),
         "trainer.min_epochs": nonneg_int(nullable=True), "trainer.accumulate_grad_batches": pos_int(),
         "trainer.gradient_clip_val": nonneg(nullable=True), "trainer.devices": Rule(

@@ -222,9 +222,12 @@ class FrontendModule(_TrainingModule):
             false`` is the default here).
         optimizer: :func:`amb3r.training.optim.build_optimizer` arguments.
         checkpoint: VGGT weights to start from (fine-tuning; ``None``: from scratch).
+        trainable: ``"all"`` (the whole front-end) or ``"heads"`` (the camera, depth and point heads on a
+            frozen aggregator: the fine-tuning control that adapts only what decodes the tokens).
     """
 
     trained_prefixes = ("model.",)
+    TRAINABLE = ("all", "heads")
 
     def __init__(
         self,
@@ -235,7 +238,10 @@ class FrontendModule(_TrainingModule):
         loss: Mapping[str, Any] | None = None,
         optimizer: Mapping[str, Any] | None = None,
         checkpoint: str | None = None,
+        trainable: str = "all",
     ):
+        if trainable not in self.TRAINABLE:
+            raise InputError(f"task.trainable must be one of {list(self.TRAINABLE)}, got {trainable!r}")
         frontend = getattr(model, "frontend", model)
         loss = {"scale_align": False, **plain(loss)}
         super().__init__(frontend, name, monitor, monitor_mode, loss, optimizer)
@@ -244,7 +250,12 @@ class FrontendModule(_TrainingModule):
             from amb3r.models.vggt.model import load_vggt_weights
 
             load_vggt_weights(self.model, checkpoint)
-        self.model.requires_grad_(True)
+        self.trainable = trainable
+        self.model.requires_grad_(trainable == "all")
+        if trainable == "heads":
+            for name, child in self.model.named_children():
+                if name.endswith("_head") and child is not None:
+                    child.requires_grad_(True)
         # DINOv2's mask token is never used (no masked inputs); the reference keeps it frozen
         mask = getattr(self.model.aggregator.patch_embed, "mask_token", None)
         if isinstance(mask, nn.Parameter):

@@ -59,3 +59,18 @@ def test_gather_first_inference_path_equals_the_autograd_path(kernel_size: int) 
     slow = conv(feat.requires_grad_(True), sites, {})
     assert slow.requires_grad
     torch.testing.assert_close(fast, slow.detach(), rtol=1e-6, atol=1e-6)
+
+
+def test_inference_under_cpu_autocast_runs_in_bf16() -> None:
+    # autocast changes the products' dtype: the CPU inference path's reused fp32 buffers must step aside
+    g = torch.Generator().manual_seed(3)
+    grid = torch.unique(torch.randint(0, 10, (300, 3), generator=g), dim=0)
+    sites = torch.cat([torch.zeros(grid.shape[0], 1, dtype=torch.long), grid], 1)
+    conv = SubMConv3d(16, 8, 3)
+    feat = torch.randn(grid.shape[0], 16, generator=g)
+    with torch.no_grad():
+        want = conv(feat, sites, {})
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            got = conv(feat, sites, {})
+    assert got.dtype == torch.bfloat16
+    torch.testing.assert_close(got.float(), want, rtol=0.05, atol=0.05)

@@ -101,9 +101,11 @@ def submanifold_conv(
     gather_first = not (torch.is_grad_enabled() and (feat.requires_grad or weight.requires_grad))
     # The centre offset maps every site to itself: one dense matmul.
     out = feat @ w[:, centre].t()
-    if gather_first:
-        # one gather buffer and one product buffer for all offsets: a fresh (pairs, C) tensor per offset
-        # is a fresh mapping from the allocator, and its page faults cost as much as the gather itself
+    # On the CPU (no autocast: its products change dtype, out= buffers would not) one gather buffer and
+    # one product buffer serve all offsets: a fresh (pairs, C) tensor per offset is a fresh mapping from
+    # the allocator, whose page faults cost as much as the gather itself. CUDA's caching allocator has none.
+    reuse = gather_first and feat.device.type == "cpu" and not torch.is_autocast_enabled("cpu")
+    if reuse:
         n_max = max((rows.numel() for o, (rows, _) in enumerate(pairs) if o != centre), default=0)
         gathered = feat.new_empty(n_max, C_in)
         contrib = out.new_empty(n_max, C_out)
@@ -112,8 +114,10 @@ def submanifold_conv(
         if o == centre or n == 0:
             continue
         wo = w[:, o].t()
-        if gather_first:
+        if reuse:
             part = torch.mm(torch.index_select(feat, 0, src, out=gathered[:n]), wo, out=contrib[:n])
+        elif gather_first:
+            part = feat.index_select(0, src) @ wo
         else:
             part = (feat @ wo)[src]
         out.index_add_(0, rows, part.to(out.dtype))  # mm's backward does not need `out`
