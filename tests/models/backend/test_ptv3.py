@@ -193,3 +193,29 @@ def test_residual_adds_in_place_only_without_autograd() -> None:
     assert torch.equal(b.grad, torch.ones(5, 4))
     with torch.no_grad():  # a broadcast branch is never written into
         assert residual(shortcut, torch.ones(4)).shape == (5, 4)
+
+
+def test_attention_in_window_chunks_equals_the_plain_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    from amb3r.models.backend.ptv3 import SerializedAttention
+
+    # every batch longer than the patch: all windows full (the tail re-uses entries), the chunked path
+    g = torch.Generator().manual_seed(4)
+    grid = torch.unique(torch.randint(0, 16, (700, 3), generator=g), dim=0)
+    n = grid.shape[0]
+    data = dict(feat=torch.randn(n, 8, generator=g), grid_coord=grid, coord=grid.float() * 0.1,
+                batch=(torch.arange(n) >= n // 3).long())  # fmt: skip
+    cfg = dict(in_channels=8, enc_depths=(1, 1), enc_channels=(64, 64), enc_num_head=(2, 2),
+               enc_patch_size=(16, 16), dec_depths=(1,), dec_channels=(64,), dec_num_head=(2,),
+               dec_patch_size=(16,), stride=(2,), drop_path=0.0)  # fmt: skip
+    torch.manual_seed(0)
+    model = PointTransformerV3(**cfg).eval()
+    calls = []
+    orig = SerializedAttention._forward_in_chunks
+    monkeypatch.setattr(SerializedAttention, "_forward_in_chunks", lambda *a: calls.append(1) or orig(*a))
+    want = model(data)  # autograd on: the plain path
+    assert not calls
+    monkeypatch.setattr(SerializedAttention, "INFERENCE_CHUNK_ELEMENTS", 3 * 64 * 16 * 3)  # 3 windows a chunk
+    with torch.no_grad():
+        got = model(data)
+    assert calls, "the chunked path did not run"
+    torch.testing.assert_close(got, want.detach(), rtol=1e-6, atol=1e-6)

@@ -125,6 +125,14 @@ class GELU(nn.GELU):
         return torch.ops.aten.gelu_(x)
 
 
+def cpu_inference(module: nn.Module, x: torch.Tensor) -> bool:
+    """Whether ``module`` runs its chunked CPU inference path on ``x``: eval mode (no dropout), no
+    autograd, no autocast, a CPU tensor. Otherwise the plain ops run (training, bf16, CUDA)."""
+    if torch.is_grad_enabled() or module.training or x.device.type != "cpu":
+        return False
+    return not torch.is_autocast_enabled("cpu")
+
+
 def residual(shortcut: torch.Tensor, branch: torch.Tensor) -> torch.Tensor:
     """``shortcut + branch``; without autograd added into ``branch`` (a fresh tensor of the caller's that
     nothing else reads): one (N, C) allocation less per residual, whose page faults are most of an add's
@@ -135,7 +143,7 @@ def residual(shortcut: torch.Tensor, branch: torch.Tensor) -> torch.Tensor:
 
 
 class MLP(nn.Module):
-    """fc1 → GELU → fc2 over (N, C) rows. On the CPU without autograd the rows go through in chunks of
+    """fc1 → GELU → fc2 over (N, C) rows. On the CPU in eval mode without autograd the rows go in chunks of
     ``INFERENCE_CHUNK_ELEMENTS // hidden`` into one output buffer: the (N, 4C) hidden activation (248 MB
     at the released model's finest level) becomes one reused 16 MB block, with the same values per row."""
 
@@ -150,12 +158,12 @@ class MLP(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         rows = max(1, self.INFERENCE_CHUNK_ELEMENTS // self.fc1.out_features)
-        plain = torch.is_grad_enabled() or x.device.type != "cpu" or torch.is_autocast_enabled("cpu")
-        if plain or x.dim() != 2 or x.shape[0] <= 2 * rows or x.dtype != self.fc2.weight.dtype:
+        chunked = cpu_inference(self, x) and x.dim() == 2 and x.dtype == self.fc2.weight.dtype
+        if not chunked or x.shape[0] <= 2 * rows:
             return self.drop(self.fc2(self.drop(self.act(self.fc1(x)))))
         out = x.new_empty(x.shape[0], self.fc2.out_features)
         for i in range(0, x.shape[0], rows):
-            h = self.act(self.fc1(x[i : i + rows]))  # dropout is the identity without autograd's training
+            h = self.act(self.fc1(x[i : i + rows]))  # eval mode: the dropouts are the identity
             torch.addmm(self.fc2.bias, h, self.fc2.weight.t(), out=out[i : i + rows])
         return out
 
@@ -221,6 +229,8 @@ class SerializedAttention(nn.Module):
         in fp16 as the reference, CUDA only); ``"auto"`` picks flash when available on CUDA.
     """
 
+    INFERENCE_CHUNK_ELEMENTS = 1 << 22  # qkv elements per chunk of windows at inference (16 MB)
+
     def __init__(
         self,
         channels: int,
@@ -278,6 +288,8 @@ class SerializedAttention(nn.Module):
         K, win = self._window_layout(point)
         order = point.order[self.order_index][win["pad"]]  # padded slot -> voxel row
         inverse = win["unpad"][point.inverse[self.order_index]]  # voxel row -> its padded slot
+        if not win["short"] and self._in_chunks(point.feat):
+            return self._forward_in_chunks(point.feat, order, inverse, K)
         # gather the (N, C) input rather than the (P, 3C) projection: a third of the copy
         # row gathers as index_select: a plain row copy, unlike advanced indexing (3-13x at 64-256 channels)
         qkv = self.qkv(point.feat.index_select(0, order))  # (P, 3C)
@@ -309,6 +321,31 @@ class SerializedAttention(nn.Module):
             for a, b in win["short"]:
                 out[a:b] = self._attend(qkv[a:b], b - a, drop).to(out.dtype)
         return self.proj_drop(self.proj(out.index_select(0, inverse)))
+
+    def _in_chunks(self, feat: torch.Tensor) -> bool:
+        return cpu_inference(self, feat) and feat.dtype == self.qkv.weight.dtype and self.attn_impl != "flash"
+
+    def _forward_in_chunks(
+        self, feat: torch.Tensor, order: torch.Tensor, inverse: torch.Tensor, K: int
+    ) -> torch.Tensor:
+        """The full-window path at inference on the CPU, a run of whole windows at a time: gather, qkv,
+        attention and the output projection per ``INFERENCE_CHUNK_ELEMENTS`` of qkv, each voxel's row
+        copied from the chunk that holds its slot. The (P, 3C) projection and its copies (~0.5 GB of fresh
+        pages per block at the released model's finest level) become reused blocks; windows are
+        independent and the projections row-wise, so the values are the same."""
+        P, C = order.numel(), self.channels
+        step = max(1, self.INFERENCE_CHUNK_ELEMENTS // (K * 3 * C)) * K
+        by_slot = torch.argsort(inverse)  # voxel rows in slot order: a chunk's voxels are a contiguous run
+        starts = torch.arange(0, P + step, step, device=inverse.device).clamp_max(P)
+        bounds = torch.searchsorted(inverse[by_slot], starts).tolist()
+        out = feat.new_empty(feat.shape[0], C)
+        for c, a in enumerate(range(0, P, step)):
+            rows = by_slot[bounds[c] : bounds[c + 1]]
+            if rows.numel() == 0:
+                continue
+            y = self.proj(self._attend(self.qkv(feat.index_select(0, order[a : a + step])), K, 0.0))
+            out.index_copy_(0, rows, y.index_select(0, inverse[rows] - a))
+        return out
 
     def _attend(self, qkv: torch.Tensor, K: int, drop: float) -> torch.Tensor:
         """(W·K, 3C) packed windows -> (W·K, C)."""
