@@ -343,7 +343,8 @@ class SerializedAttention(nn.Module):
             rows = by_slot[bounds[c] : bounds[c + 1]]
             if rows.numel() == 0:
                 continue
-            y = self.proj(self._attend(self.qkv(feat.index_select(0, order[a : a + step])), K, 0.0))
+            qkv = self.qkv(feat.index_select(0, order[a : a + step]))
+            y = self.proj(self._attend(qkv.float() if self.upcast else qkv, K, 0.0).to(feat.dtype))
             out.index_copy_(0, rows, y.index_select(0, inverse[rows] - a))
         return out
 
