@@ -259,11 +259,10 @@ def main(argv: list[str] | None = None) -> dict:
     ft = a.frontend_scene_types
     front_types = parse_scene_types(ft, f"--frontend-scene-types={ft}")
     types = parse_scene_types(a.scene_types, f"--scene-types={a.scene_types}")
-    if a.scale <= 0 or min(a.train_scenes, a.val_scenes, a.test_scenes, a.eval_samples, a.threads) < 1 \
-            or a.seed < 0:
-        fail("--scale must be > 0, --train-scenes, --val-scenes, --test-scenes, --eval-samples, --threads at "
-             "least 1 and "
-             "--seed >= 0")  # fmt: skip
+    counts = (a.train_scenes, a.val_scenes, a.test_scenes, a.eval_samples, a.threads)
+    if a.scale <= 0 or min(counts) < 1 or a.seed < 0:
+        fail("--scale must be > 0, --train-scenes, --val-scenes, --test-scenes, --eval-samples, --threads "
+             "at least 1 and --seed >= 0")  # fmt: skip
     out = Path(a.out).resolve()
     data_dir = out / "data"
     env = dict(os.environ)
