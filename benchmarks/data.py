@@ -7,9 +7,12 @@ normalised ground truth; the shard path adds streaming, shuffling, pose-distance
 validity masks (skipped where the writer recorded ``mask_in_depth``). The shard path runs as training
 runs it: ``EpochLoader`` at its default worker count (``amb3r.data.stream.DEFAULT_NUM_WORKERS`` worker
 processes); beside it the same loader with every sample built in this process (``num_workers=0``), and
-the baseline, the individual files read in one process. The paths alternate for ``--rounds`` rounds and
-each keeps its best, in samples/s (wall) and in samples per CPU-second of the process and its worker
-processes (robust to other load on shared cores; parallel workers do not raise it). Also times each
+the baseline, the individual files read in one process (RGB as PNG, and as JPEG, the converters' and
+most datasets' format; depth as 16-bit PNG). The same shards also stored for the paper's buckets
+(``fit=paper``, docs/data_format.md): RGB as PNG, as JPEG, and JPEG with ``npy16`` depth. The paths
+alternate for ``--rounds`` rounds and each keeps its best, in samples/s (wall) and in samples per
+CPU-second of the process and its worker processes (robust to other load on shared cores; parallel
+workers do not raise it). Also times each
 stage of a sample (decode RGB / depth / mask, crop + resize, colour jitter, ground truth). The shard
 reader as it was before its index cache and mask skip is no longer in the code; its numbers, measured
 in-process beside the current reader when it was, are printed as recorded (``RECORDED_BASELINE``).
@@ -32,11 +35,12 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from amb3r.data import EpochLoader, ShardTrainingSet, Source  # noqa: E402
+from amb3r.data import PAPER_RESOLUTIONS, EpochLoader, ShardTrainingSet, Source  # noqa: E402
 from amb3r.data.stream import DEFAULT_NUM_WORKERS  # noqa: E402
 from amb3r.data.transforms import crop_resize_to, depth_to_world_points, normalize_gt  # noqa: E402
+from amb3r.data.views import complete_ground_truth, float_images  # noqa: E402
 from amb3r.io.depth import read_depth_png  # noqa: E402
-from amb3r.io.images import read_image  # noqa: E402
+from amb3r.io.images import read_image, write_image  # noqa: E402
 from data_prep.synthetic import build_sequence, write_synthetic_shards  # noqa: E402
 from data_prep.synthetic.generate import write_sequence  # noqa: E402
 
@@ -50,6 +54,14 @@ RECORDED_BASELINE = {
     "shards_samples_per_cpu_s": 4.33,
     "shards_samples_per_s": 1.65,
 }
+
+
+# shards stored for the paper's buckets (fit=paper; 640x480 -> 522x392): (name, RGB, depth format)
+FITTED = (
+    ("shards_fit", "png", "png16"),
+    ("shards_fit_jpg", "jpg", "png16"),
+    ("shards_fit_npy", "jpg", "npy16"),
+)
 
 
 def _cpu_s() -> float:
@@ -66,8 +78,11 @@ def _timed(fn, *args) -> tuple[float, float]:
     return n / (time.perf_counter() - w0), n / (_cpu_s() - c0)
 
 
-def _files_path(seq_dirs: list[Path], n_samples: int, views: int, size: tuple[int, int], seed: int) -> int:
-    """Each sample's frames read from individual PNG files (same processing); returns the sample count."""
+def _files_path(
+    seq_dirs: list[Path], n_samples: int, views: int, size: tuple[int, int], seed: int, rgb_dir: str = "rgb"
+) -> int:
+    """Each sample's frames read from individual files (same processing): RGB from ``rgb_dir`` (PNG in
+    ``rgb``, JPEG in ``rgb_jpg``), depth from 16-bit PNG; returns the sample count."""
     rng = np.random.default_rng(seed)
     metas = []
     for d in seq_dirs:
@@ -81,7 +96,7 @@ def _files_path(seq_dirs: list[Path], n_samples: int, views: int, size: tuple[in
         idx = rng.choice(len(poses), size=views, replace=False)
         ims, deps, Ks = [], [], []
         for i in idx:
-            rgb = read_image(d / "rgb" / f"{i:06d}.png")
+            rgb = read_image(next((d / rgb_dir).glob(f"{i:06d}.*")))
             dep = read_depth_png(d / "depth" / f"{i:06d}.png")
             rgb, dep, _, K2 = crop_resize_to(rgb, dep, None, K, *size)
             ims.append(rgb)
@@ -100,8 +115,10 @@ def _files_path(seq_dirs: list[Path], n_samples: int, views: int, size: tuple[in
 def _shards_path(
     root: Path, n_samples: int, views: int, size: tuple[int, int], seed: int, workers: int | None = None
 ) -> int:
-    """The training loader: ``EpochLoader`` with its default worker count (``workers`` None) or ``workers``
-    (0: every sample built in this process)."""
+    """The training loader as ``ShardDataModule`` runs it: ``EpochLoader`` with its default worker count
+    (``workers`` None) or ``workers`` (0: every sample built in this process), images handed over as uint8
+    and the ground truth's ingredients, both finished here on the CPU (the module's
+    ``on_after_batch_transfer``, which runs on the GPU in a GPU run)."""
     ds = ShardTrainingSet(
         [Source("bench", path=str(root))],
         samples_per_epoch=n_samples,
@@ -112,9 +129,19 @@ def _shards_path(
         seed=seed,
         rank=0,
         world_size=1,
+        uint8_images=True,
+        defer_gt=True,
     )
     loader = EpochLoader(ds) if workers is None else EpochLoader(ds, num_workers=workers)
-    return sum(b["images"].shape[0] for b in loader)
+    n = 0
+    for b in loader:
+        b["images"] = float_images(b["images"])
+        n += complete_ground_truth(b)["images"].shape[0]
+    return n
+
+
+def _files_jpg_path(seq_dirs: list[Path], n_samples: int, views: int, size: tuple, seed: int) -> int:
+    return _files_path(seq_dirs, n_samples, views, size, seed, rgb_dir="rgb_jpg")
 
 
 def _shards_path_one_process(root: Path, n_samples: int, views: int, size: tuple[int, int], seed: int) -> int:
@@ -172,7 +199,7 @@ def _stage_breakdown(root: Path, n_samples: int, views: int, size: tuple[int, in
             t3 = time.perf_counter()
             if m is not None:
                 dep = dep * m
-            rgb, dep, _, K = crop_resize_to(rgb, dep, None, c.intrinsics[i], *size)
+            rgb, dep, _, K = crop_resize_to(rgb, dep, None, c.intrinsics[i], *size, "fit" in c.meta)
             t4 = time.perf_counter()
             color_jitter(rgb, rng, 0.5, 0.5, 0.5, 0.1, 1.0, 0.0)
             t5 = time.perf_counter()
@@ -230,6 +257,12 @@ def main() -> None:
             image_format="png",
         )
         results["shard_write_s"] = time.perf_counter() - t0
+        # the same scenes stored for the paper's buckets (fit=paper: 640x480 -> 522x392), PNG as above
+        # and JPEG (the converters' default)
+        for name, fmt, dfmt in FITTED:
+            write_synthetic_shards(tmp / name, scenes=a.scenes, seed=0, frames=a.frames, width=a.width,
+                                   height=a.height, chunk=64, scenes_per_shard=1, workers=1, image_format=fmt,
+                                   fit=PAPER_RESOLUTIONS, depth_format=dfmt)  # fmt: skip
         # the same scenes as TUM-layout folders of individual PNG files
         seqs = []
         from data_prep.synthetic.render import SCENE_TYPES
@@ -241,16 +274,21 @@ def main() -> None:
             spec = build_sequence(traj, a.frames * stride, scene_seed(0, k), a.width, a.height, scene=st)
             spec.poses, spec.timestamps = spec.poses[::stride], spec.timestamps[::stride]
             write_sequence(spec, tmp / f"seq{k}", workers=1)
+            (tmp / f"seq{k}" / "rgb_jpg").mkdir()
+            for f in sorted((tmp / f"seq{k}" / "rgb").glob("*.png")):  # the converters' JPEG quality
+                write_image(tmp / f"seq{k}" / "rgb_jpg" / f"{f.stem}.jpg", read_image(f), 95)
             seqs.append(tmp / f"seq{k}")
         # alternate the paths and keep each one's best round: the cores are shared, so the load changes
         # during a run and a single sequential measurement favours whichever ran in a quiet moment; CPU
         # time of this process as well as wall time, since other work on the cores inflates the wall time
-        paths = {"shards": _shards_path, "shards_1proc": _shards_path_one_process, "files": _files_path}
+        paths = {"shards": (_shards_path, tmp / "shards"),
+                 "shards_1proc": (_shards_path_one_process, tmp / "shards"),
+                 **{name: (_shards_path, tmp / name) for name, _, _ in FITTED},
+                 "files": (_files_path, seqs), "files_jpg": (_files_jpg_path, seqs)}  # fmt: skip
         rounds: dict = {k: [] for k in paths}
         for _ in range(a.rounds):
-            for k, fn in paths.items():
-                rounds[k].append(_timed(fn, seqs if k == "files" else tmp / "shards", a.samples, a.views,
-                                        size, 0))  # fmt: skip
+            for k, (fn, src) in paths.items():
+                rounds[k].append(_timed(fn, src, a.samples, a.views, size, 0))
         for k, rs in rounds.items():
             results[f"{k}_samples_per_s_rounds"] = [r[0] for r in rs]
             results[f"{k}_samples_per_cpu_s_rounds"] = [r[1] for r in rs]
@@ -263,7 +301,14 @@ def main() -> None:
         results["shards_1proc_over_files_cpu"] = (
             results["shards_1proc_samples_per_cpu_s"] / results["files_samples_per_cpu_s"]
         )
+        pairs = (("shards_fit", "files"), ("shards_fit_jpg", "files_jpg"), ("shards_fit_npy", "files_jpg"))
+        for k, base in pairs:
+            for unit, key in (("wall", "samples_per_s"), ("cpu", "samples_per_cpu_s")):
+                results[f"{k}_over_{base}_{unit}"] = results[f"{k}_{key}"] / results[f"{base}_{key}"]
         results["stage_ms_per_sample"] = _stage_breakdown(tmp / "shards", a.samples, a.views, size, 0)
+        for name, _, _ in FITTED:
+            stages = _stage_breakdown(tmp / name, a.samples, a.views, size, 0)
+            results[f"stage_ms_per_sample_{name[7:]}"] = stages
     # synthetic generator at 224x168 (render + PNG writing, TUM layout): CPU time of one process (frames per
     # CPU-second, what one core gives) and wall time with 1 and 2 worker processes
     spec = build_sequence("walk", a.render_fps_frames, 0, 224, 168)
@@ -288,7 +333,11 @@ def main() -> None:
     for k, label in (
         ("shards", f"shards, {DEFAULT_NUM_WORKERS} workers (default)"),
         ("shards_1proc", "shards, in-process"),
+        ("shards_fit", "shards fit=paper, PNG"),
+        ("shards_fit_jpg", "shards fit=paper, JPEG"),
+        ("shards_fit_npy", "  same, depth npy16"),
         ("files", "individual files, 1 proc"),
+        ("files_jpg", "individual JPEG files"),
     ):
         rows.append(
             (label, f"{results[f'{k}_samples_per_cpu_s']:.2f}", f"{results[f'{k}_samples_per_s']:.2f}")
@@ -309,6 +358,12 @@ def main() -> None:
             f"{results['shards_over_files_wall']:.3f}x (the loader's default workers vs one process)",
         ),
         ("in-process shards / files", f"{results['shards_1proc_over_files_cpu']:.3f}x", ""),
+        ("fit=paper PNG / files", f"{results['shards_fit_over_files_cpu']:.3f}x",
+         f"{results['shards_fit_over_files_wall']:.3f}x (both PNG)"),
+        ("fit=paper JPEG / JPEG files", f"{results['shards_fit_jpg_over_files_jpg_cpu']:.3f}x",
+         f"{results['shards_fit_jpg_over_files_jpg_wall']:.3f}x (both JPEG)"),
+        ("  same, depth npy16", f"{results['shards_fit_npy_over_files_jpg_cpu']:.3f}x",
+         f"{results['shards_fit_npy_over_files_jpg_wall']:.3f}x (JPEG; the files' depth 16-bit PNG)"),
         (
             "generator 224x168 1 proc",
             f"{results['generator_frames_per_cpu_s_1proc']:.1f} fr/CPU-s",
@@ -320,7 +375,9 @@ def main() -> None:
             f"wall; load average {results['load_average_1min']:.1f} on {os.cpu_count()} cores",
         ),
     ]
-    rows += [(f"  stage: {k}", f"{v:.1f} ms/sample", "") for k, v in results["stage_ms_per_sample"].items()]
+    fit, fj, fn = (results[f"stage_ms_per_sample_{n[7:]}"] for n, _, _ in FITTED)
+    rows += [(f"  stage: {k}", f"{v:.1f} ms/sample", f"fit=paper: PNG {fit[k]:.1f}, JPEG {fj[k]:.1f}, "
+              f"JPEG + npy16 {fn[k]:.1f}") for k, v in results["stage_ms_per_sample"].items()]  # fmt: skip
     for r in rows:
         print(f"{r[0]:<26} {r[1]:>18}  {r[2]}")
     a.json.parent.mkdir(parents=True, exist_ok=True)

@@ -52,6 +52,8 @@ DEFAULTS = {
     "chunk": 64,
     "workers": 0,
     "image_format": "jpg",
+    "fit": None,  # paper or [[W, H], ...]: frames stored for these training buckets
+    "depth_format": None,  # png16 | npy16 (faster to decode, ~2x larger); None: the converter\'s
 }
 
 # projectaria_tools, ASE RGB calibration at 704x704 (AseCalibrationProvider): Fisheye624 parameters
@@ -271,7 +273,8 @@ def main(argv: list[str]) -> dict:
         )
         for n in names
     ]
-    summary = run_conversion(jobs, out, int(a["workers"]), desc="ASE scenes")
+    summary = run_conversion(jobs, out, int(a["workers"]), desc="ASE scenes", fit=a["fit"],
+                             depth_format=a["depth_format"])
     summary["scenes_failed"] += [{"error": m} for m in refused]
     summary["virtual_camera"] = {"size": size, "focal": focal, "upright": upright}
     print(json.dumps(summary))

@@ -8,6 +8,7 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -58,6 +59,8 @@ class SceneJob:
     depth_format: str = "png16"
     store_depth_scale: float = 1000.0
     metric: bool = True
+    # training buckets [(W, H), ...] to store the frames for (amb3r.data.shards.fit_chunk); None: as read
+    fit: tuple | None = None
     # reads one frame's files -> (rgb, depth, K, mask, masked pixel count); None: :func:`load_frame`
     loader: Callable[[FrameRef], tuple] | None = None
 
@@ -160,6 +163,7 @@ def convert_scene(job: SceneJob) -> dict:
         depth_format=job.depth_format,
         depth_scale=job.store_depth_scale,
         info={"dataset": job.dataset, "scene": job.scene},
+        fit=job.fit,
     )
     if rec.get("skipped"):
         return rec
@@ -190,15 +194,29 @@ def _slug(s: str) -> str:
     return "".join(c if c.isalnum() or c in "-_" else "_" for c in str(s))
 
 
-def run_conversion(jobs: list[SceneJob], out: str | Path, workers: int = 0, desc: str = "scenes") -> dict:
-    """Convert every scene (in parallel), build ``index.json`` and print/return a summary."""
+def run_conversion(
+    jobs: list[SceneJob],
+    out: str | Path,
+    workers: int = 0,
+    desc: str = "scenes",
+    fit: Any = None,
+    depth_format: str | None = None,
+) -> dict:
+    """Convert every scene (in parallel), build ``index.json`` and print/return a summary. ``fit`` and
+    ``depth_format``: the converters' ``fit=`` (:func:`fit_resolutions`) and ``depth_format=`` options
+    (None: the converter's own, 16-bit PNG unless it says otherwise), applied to every job."""
     out = Path(out)
-    if not jobs:
-        raise InputError(f"no scenes found to convert (nothing written to {out})")
     from amb3r.cli.settings import validate
 
-    validate("data_prep.convert", {"chunk": jobs[0].chunk, "workers": int(workers),
-                                   "image_format": jobs[0].image_format})
+    validate("data_prep.convert", {"chunk": jobs[0].chunk if jobs else 1, "workers": int(workers),
+                                   "image_format": jobs[0].image_format if jobs else "jpg", "fit": fit,
+                                   "depth_format": depth_format})  # fmt: skip
+    if not jobs:
+        raise InputError(f"no scenes found to convert (nothing written to {out})")
+    for job in jobs:
+        job.fit = fit_resolutions(fit)
+        if depth_format is not None:
+            job.depth_format = str(depth_format)
     out.mkdir(parents=True, exist_ok=True)
     workers = workers or min(os.cpu_count() or 1, len(jobs), 8)
     records = run_jobs(out, jobs, convert_scene, workers=workers, desc=desc)
@@ -251,9 +269,22 @@ def convert_indoor_scenes(
         SceneJob(dataset, name, scene_type, frames, out, int(args["chunk"]), str(args["image_format"]))
         for name, frames in scenes
     ]
-    summary = run_conversion(jobs, out, int(args["workers"]), desc=desc)
+    summary = run_conversion(jobs, out, int(args["workers"]), desc=desc, fit=args.get("fit"),
+                             depth_format=args.get("depth_format"))  # fmt: skip
     print(json.dumps(summary))
     return summary
+
+
+def fit_resolutions(value: Any) -> tuple | None:
+    """The converters' ``fit=`` option: None (frames stored as read), ``paper`` (the reference's six
+    518-wide buckets, :data:`amb3r.data.PAPER_RESOLUTIONS`) or a list of ``[W, H]`` training buckets."""
+    if value is None or (isinstance(value, str) and value.lower() == "none"):
+        return None
+    if isinstance(value, str) and value == "paper":
+        from amb3r.data.views import PAPER_RESOLUTIONS
+
+        return tuple(PAPER_RESOLUTIONS)
+    return tuple((int(w), int(h)) for w, h in value)
 
 
 def K_from(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:

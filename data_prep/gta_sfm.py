@@ -48,6 +48,8 @@ DEFAULTS = {
     "chunk": 64,
     "workers": 0,
     "image_format": "jpg",
+    "fit": None,  # paper or [[W, H], ...]: frames stored for these training buckets
+    "depth_format": None,  # png16 | npy16 (faster to decode, ~2x larger); None: the converter\'s
 }
 SPLITS = ("train", "test")
 DEPTH_SCALE = 100.0  # centimetres: up to 655 m
@@ -152,7 +154,8 @@ def main(argv: list[str]) -> dict:
         )
         for p in seqs
     ]
-    summary = run_conversion(jobs, out, int(a["workers"]), desc="GTA-SfM sequences")
+    summary = run_conversion(jobs, out, int(a["workers"]), desc="GTA-SfM sequences", fit=a["fit"],
+                             depth_format=a["depth_format"])
     summary["split"] = split
     print(json.dumps(summary))
     return summary

@@ -65,6 +65,8 @@ DEFAULTS = {
     "chunk": 64,
     "workers": 0,
     "image_format": "jpg",
+    "fit": None,  # paper or [[W, H], ...]: frames stored for these training buckets
+    "depth_format": None,  # png16 | npy16 (faster to decode, ~2x larger); None: the converter\'s
 }
 
 GAMMA = 1.0 / 2.2  # ml-hypersim tone mapping: gamma, percentile, target brightness, epsilon
@@ -355,7 +357,8 @@ def main(argv: list[str]) -> dict:
     if not jobs:
         why = "; ".join(refused + [f"{n} frames {r}" for r, n in skipped_by_split.items()])
         raise InputError(f"{src}: no Hypersim camera trajectory to convert; {why}")
-    summary = run_conversion(jobs, out, workers=int(a["workers"]), desc="Hypersim trajectories")
+    summary = run_conversion(jobs, out, workers=int(a["workers"]), desc="Hypersim trajectories", fit=a["fit"],
+                             depth_format=a["depth_format"])
     summary["camera_model"] = (
         str(params_path) if params is not None else "standard 60° pinhole (no camera_params)"
     )

@@ -47,6 +47,8 @@ DEFAULTS = {
     "chunk": 64,
     "workers": 0,
     "image_format": "jpg",
+    "fit": None,  # paper or [[W, H], ...]: frames stored for these training buckets
+    "depth_format": None,  # png16 | npy16 (faster to decode, ~2x larger); None: the converter\'s
 }
 SPLITS = ("train", "val", "test")
 ESTIMATED_DEPTH = ("dptkitti", "dptnyu")
@@ -146,7 +148,8 @@ def main(argv: list[str]) -> dict:
         )
         for s in scenes
     ]
-    summary = run_conversion(jobs, out, int(a["workers"]), desc="Map-free scenes")
+    summary = run_conversion(jobs, out, int(a["workers"]), desc="Map-free scenes", fit=a["fit"],
+                             depth_format=a["depth_format"])
     summary["split"] = split
     summary["depth"] = {"source": depth, "metric": is_metric}
     print(json.dumps(summary))

@@ -45,6 +45,8 @@ DEFAULTS = {
     "chunk": 64,
     "workers": 0,
     "image_format": "jpg",
+    "fit": None,  # paper or [[W, H], ...]: frames stored for these training buckets
+    "depth_format": None,  # png16 | npy16 (faster to decode, ~2x larger); None: the converter\'s
 }
 MIRROR_Y = np.diag([1.0, -1.0, 1.0, 1.0])  # GTA V's left-handed world -> a right-handed one
 
@@ -146,7 +148,8 @@ def main(argv: list[str]) -> dict:
         )
         for n in names
     ]
-    summary = run_conversion(jobs, out, int(a["workers"]), desc="MVS-Synth sequences")
+    summary = run_conversion(jobs, out, int(a["workers"]), desc="MVS-Synth sequences", fit=a["fit"],
+                             depth_format=a["depth_format"])
     summary["units_per_metre"] = upm
     print(json.dumps(summary))
     return summary

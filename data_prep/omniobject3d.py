@@ -49,6 +49,8 @@ DEFAULTS = {
     "chunk": 64,
     "workers": 0,
     "image_format": "jpg",
+    "fit": None,  # paper or [[W, H], ...]: frames stored for these training buckets
+    "depth_format": None,  # png16 | npy16 (faster to decode, ~2x larger); None: the converter\'s
 }
 GL_TO_CV = np.diag([1.0, -1.0, -1.0, 1.0])
 BACKGROUND = 65504.0  # half-float max: what the background's (huge) depth becomes in a half EXR
@@ -212,7 +214,8 @@ def main(argv: list[str]) -> dict:
         )
         for n in names
     ]
-    summary = run_conversion(jobs, out, int(a["workers"]), desc="OmniObject3D objects")
+    summary = run_conversion(jobs, out, int(a["workers"]), desc="OmniObject3D objects", fit=a["fit"],
+                             depth_format=a["depth_format"])
     summary["depth"] = {"read_as": kind, "requested": a["depth"], "check": check}
     print(json.dumps(summary))
     return summary

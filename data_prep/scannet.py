@@ -19,7 +19,10 @@ from amb3r.io.images import natural_key
 from .cli import parse_args, run_main
 from .common import FrameRef, convert_indoor_scenes, read_matrix
 
-DEFAULTS = {"src": None, "out": None, "chunk": 64, "workers": 0, "image_format": "jpg", "stride": 1}
+DEFAULTS = {
+    "src": None, "out": None, "chunk": 64, "workers": 0, "image_format": "jpg",
+    "fit": None, "depth_format": None, "stride": 1,
+}
 
 
 def scene_frames(scene: Path, stride: int) -> list[FrameRef]:

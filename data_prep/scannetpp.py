@@ -20,7 +20,10 @@ from amb3r.errors import InputError
 from .cli import parse_args, run_main
 from .common import FrameRef, convert_indoor_scenes
 
-DEFAULTS = {"src": None, "out": None, "stride": 1, "chunk": 64, "workers": 0, "image_format": "jpg"}
+DEFAULTS = {
+    "src": None, "out": None, "stride": 1, "chunk": 64, "workers": 0, "image_format": "jpg",
+    "fit": None, "depth_format": None,
+}
 
 
 def scene_frames(scene: Path, stride: int) -> list[FrameRef]:

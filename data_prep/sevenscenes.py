@@ -18,7 +18,10 @@ from amb3r.io.images import natural_key
 from .cli import parse_args, run_main
 from .common import FrameRef, K_from, convert_indoor_scenes, read_matrix
 
-DEFAULTS = {"src": None, "out": None, "chunk": 64, "workers": 0, "image_format": "jpg"}
+DEFAULTS = {
+    "src": None, "out": None, "chunk": 64, "workers": 0, "image_format": "jpg",
+    "fit": None, "depth_format": None,
+}
 K7 = (585.0, 585.0, 320.0, 240.0)
 
 

@@ -33,6 +33,8 @@ DEFAULTS = {
     "chunk": 64,
     "workers": 0,
     "image_format": "jpg",
+    "fit": None,  # paper or [[W, H], ...]: frames stored for these training buckets
+    "depth_format": None,  # png16 | npy16 (faster to decode, ~2x larger); None: the converter\'s
     "scene_type": "indoor",
 }
 
@@ -96,7 +98,8 @@ def main(argv: list[str]) -> dict:
         )
         for s in find_sequences(src)
     ]
-    summary = run_conversion(jobs, out, int(a["workers"]), desc="TUM sequences")
+    summary = run_conversion(jobs, out, int(a["workers"]), desc="TUM sequences", fit=a["fit"],
+                             depth_format=a["depth_format"])
     print(json.dumps(summary))
     return summary
 

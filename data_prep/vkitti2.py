@@ -20,7 +20,10 @@ from amb3r.errors import InputError
 from .cli import parse_args, run_main
 from .common import FrameRef, K_from, SceneJob, run_conversion
 
-DEFAULTS = {"src": None, "out": None, "cameras": "0", "chunk": 64, "workers": 0, "image_format": "jpg"}
+DEFAULTS = {
+    "src": None, "out": None, "cameras": "0", "chunk": 64, "workers": 0, "image_format": "jpg",
+    "fit": None, "depth_format": None,
+}
 
 
 def _table(path: Path) -> dict[tuple[int, int], list[float]]:
@@ -78,7 +81,8 @@ def main(argv: list[str]) -> dict:
         for v in variations
         for c in cams
     ]
-    summary = run_conversion(jobs, out, int(a["workers"]), desc="VKITTI2 sequences")
+    summary = run_conversion(jobs, out, int(a["workers"]), desc="VKITTI2 sequences", fit=a["fit"],
+                             depth_format=a["depth_format"])
     print(json.dumps(summary))
     return summary
 

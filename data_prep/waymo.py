@@ -53,6 +53,8 @@ DEFAULTS = {
     "chunk": 64,
     "workers": 0,
     "image_format": "jpg",
+    "fit": None,  # paper or [[W, H], ...]: frames stored for these training buckets
+    "depth_format": None,  # png16 | npy16 (faster to decode, ~2x larger); None: the converter\'s
     "max_depth": 250.0,
     "verify_crc": False,
 }
@@ -551,7 +553,8 @@ def main(argv: list[str]) -> dict:
         for p in segments
         for cam in cams
     ]
-    summary = run_conversion(jobs, out, int(a["workers"]), desc="Waymo segments x cameras")
+    summary = run_conversion(jobs, out, int(a["workers"]), desc="Waymo segments x cameras", fit=a["fit"],
+                             depth_format=a["depth_format"])
     summary["split"] = split or "all"
     summary["depth"] = "sparse LiDAR (first returns of all lasers), 0 + mask off where no point"
     print(json.dumps(summary))

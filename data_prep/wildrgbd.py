@@ -38,6 +38,8 @@ DEFAULTS = {
     "chunk": 64,
     "workers": 0,
     "image_format": "jpg",
+    "fit": None,  # paper or [[W, H], ...]: frames stored for these training buckets
+    "depth_format": None,  # png16 | npy16 (faster to decode, ~2x larger); None: the converter\'s
 }
 SPLITS = ("train", "val")
 LIST_FILES = ("nvs_list.json", "camera_eval_list.json")
@@ -151,7 +153,8 @@ def main(argv: list[str]) -> dict:
         )
         for n in names
     ]
-    summary = run_conversion(jobs, out, int(a["workers"]), desc="WildRGB-D scenes")
+    summary = run_conversion(jobs, out, int(a["workers"]), desc="WildRGB-D scenes", fit=a["fit"],
+                             depth_format=a["depth_format"])
     summary["split"] = {
         "partition": split or "all",
         "scenes_skipped": sum(skipped.values()),

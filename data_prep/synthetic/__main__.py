@@ -17,6 +17,7 @@ from amb3r.errors import InputError
 from amb3r.utils.files import atomic_write_json
 
 from ..cli import parse_args, run_main
+from ..common import fit_resolutions
 from .generate import build_sequence, write_sequence
 from .render import SCENE_TYPES
 from .shards_job import write_synthetic_shards
@@ -40,13 +41,15 @@ DEFAULTS = {
     "image_format": "jpg",
     "shard_samples": 0,  # > 0: a new shard every that many chunks (a scene spans shards)
     "scene_types": list(SCENE_TYPES),  # the types scene k cycles through: scene_types[k % len]
+    "fit": None,  # paper or [[W, H], ...]: frames stored at the largest size these buckets read
+    "depth_format": "png16",  # or npy16: faster to decode, ~2x larger
 }
 
 
 # what makes the data: re-running into a folder made with other values would mix two datasets
 _MAKES = {"sequence": ("trajectory", "frames", "seed", "width", "height", "scene", "stride", "fx"),
           "shards": ("frames", "seed", "width", "height", "chunk", "scenes_per_shard", "image_format",
-                      "shard_samples", "scene_types")}
+                      "shard_samples", "scene_types", "fit", "depth_format")}
 SETTINGS_FILE = "generator.json"
 
 
@@ -61,7 +64,9 @@ def _claim(out: Path, a: dict) -> None:
         except (OSError, ValueError):
             theirs = None
         if isinstance(theirs, dict) and a["mode"] == "shards":
-            theirs.setdefault("scene_types", list(SCENE_TYPES))  # records from before the setting
+            theirs.setdefault("scene_types", list(SCENE_TYPES))  # records from before the settings
+            theirs.setdefault("fit", None)
+            theirs.setdefault("depth_format", "png16")
         if theirs != mine:
             diff = sorted(k for k in set(mine) | set(theirs or {}) if (theirs or {}).get(k) != mine.get(k))
             raise InputError(
@@ -108,6 +113,8 @@ def main(argv: list[str]) -> dict:
             str(a["image_format"]),
             int(a["shard_samples"]),
             [str(t) for t in a["scene_types"]],
+            fit=fit_resolutions(a["fit"]),
+            depth_format=str(a["depth_format"]),
         )
     else:
         raise InputError(f"mode must be sequence or shards, got {a['mode']!r}")

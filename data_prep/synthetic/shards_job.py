@@ -25,7 +25,8 @@ def scene_seed(seed: int, k: int) -> int:
 
 
 def _job(args: tuple) -> dict:
-    out, name, scene_ids, seed, frames, width, height, chunk, image_format, shard_samples, types = args
+    (out, name, scene_ids, seed, frames, width, height, chunk, image_format, shard_samples, types, fit,
+     depth_format) = args
     if job_done(out, name):
         return write_job(out, name, [])
     torch.set_num_threads(1)
@@ -62,10 +63,11 @@ def _job(args: tuple) -> dict:
         name,
         chunks(),
         image_format=image_format,
-        depth_format="png16",
+        depth_format=depth_format,
         depth_scale=DEPTH_SCALE,
         max_samples=shard_samples or 1 << 30,
         info={"scenes": len(scene_ids), "seed": seed, "width": width, "height": height},
+        fit=fit,
     )
 
 
@@ -82,6 +84,8 @@ def run_synthetic_shards(
     image_format: str,
     shard_samples: int = 0,
     scene_types: Sequence[str] = SCENE_TYPES,
+    fit: Sequence[Sequence[int]] | None = None,
+    depth_format: str = "png16",
 ) -> dict:
     """One job per ``scenes_per_shard`` scenes: one shard, or a new shard every ``shard_samples`` chunks
     (a scene then spans shards; readers join it again). Finished jobs are skipped on a rerun."""
@@ -95,7 +99,7 @@ def run_synthetic_shards(
     groups = [list(range(s, min(s + scenes_per_shard, scenes))) for s in range(0, scenes, scenes_per_shard)]
     jobs = [
         (out, f"synthetic-{seed}-{g[0]:06d}", g, seed, frames, width, height, chunk, image_format,
-         shard_samples, types)
+         shard_samples, types, None if fit is None else [tuple(map(int, r)) for r in fit], depth_format)
         for g in groups
     ]  # fmt: skip
     workers = workers or min(os.cpu_count() or 1, len(jobs), 8)
@@ -129,6 +133,8 @@ def write_synthetic_shards(
     image_format: str = "jpg",
     shard_samples: int = 0,
     scene_types: Sequence[str] = SCENE_TYPES,
+    fit: Sequence[Sequence[int]] | None = None,
+    depth_format: str = "png16",
 ) -> dict:
     """Training shards (format 2) of ``scenes`` synthetic scenes cycling through ``scene_types`` (default
     the four types).
@@ -136,8 +142,10 @@ def write_synthetic_shards(
     Scene ``k`` has seed ``seed * 100003 + k`` and type ``scene_types[k % len(scene_types)]``; jobs of
     ``scenes_per_shard`` scenes write one shard family each, so an interrupted run resumes.
     ``shard_samples > 0`` starts a new shard every that many chunks (scenes then span shards).
+    ``fit [(W, H), ...]``: frames stored at the largest size training at these buckets reads
+    (:func:`amb3r.data.shards.fit_chunk`). ``depth_format``: ``png16`` or ``npy16`` (docs/data_format.md).
     """
     return run_synthetic_shards(
         Path(out), scenes, seed, frames, width, height, chunk, scenes_per_shard, workers, image_format,
-        shard_samples, scene_types,
+        shard_samples, scene_types, fit, depth_format,
     )  # fmt: skip

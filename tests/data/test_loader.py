@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import logging
 from pathlib import Path
 
@@ -279,6 +280,19 @@ def test_datamodule_from_config(shards):
     dm.setup("fit")
     b = next(iter(dm.train_dataloader()))
     assert b["images"].shape[-2:] == (28, 28)
+    # handed over as uint8 images and the ground truth's ingredients; after the transfer the same values
+    # as a loader that builds everything in the worker
+    assert b["images"].dtype == torch.uint8 and "world_points" not in b
+    assert b["pose_c0"].dtype == torch.float64
+    full_set = copy.copy(dm.train_set)
+    full_set.uint8_images = full_set.defer_gt = False
+    ref = next(iter(EpochLoader(full_set, num_workers=0)))
+    moved = dm.on_after_batch_transfer(dict(b), 0)
+    assert moved["images"].dtype == torch.float32
+    assert sorted(k for k in moved if k != "data_stats") == sorted(k for k in ref if k != "data_stats")
+    for k, v in ref.items():
+        if isinstance(v, torch.Tensor):
+            assert v.dtype == moved[k].dtype and torch.equal(v, moved[k]), k
     v = next(iter(dm.val_dataloader()))
     assert v["images"].shape[1:] == (2, 3, 14, 28)
     for name in ("paper_mix", "scannet", "tum"):

@@ -102,6 +102,10 @@ def _seq(v: Any, n: int | None = None) -> bool:
 # every entry point's start
 _SCENE_TYPES = ("indoor", "object", "driving", "outdoor")
 
+# the shard writers' fit= (data_prep.common.fit_resolutions)
+_FIT = Rule(lambda v: v in ("paper", "none") or sizes().check(v),
+            "paper, none or a non-empty list of [W, H] training buckets", nullable=True)
+
 _CONF = {"ply.conf_threshold": between(0, 1), "ply.max_points": pos_int()}
 
 SCHEMAS: dict[str, dict[str, Rule]] = {
@@ -169,10 +173,13 @@ SCHEMAS: dict[str, dict[str, Rule]] = {
         "scene": choice(*_SCENE_TYPES, nullable=True), "stride": pos_int(),
         "fx": pos(nullable=True), "workers": nonneg_int(), "scenes": pos_int(), "chunk": pos_int(),
         "scenes_per_shard": pos_int(), "image_format": choice("jpg", "png"),
-        "scene_types": subset(*_SCENE_TYPES),
+        "scene_types": subset(*_SCENE_TYPES), "fit": _FIT, "depth_format": choice("png16", "npy16"),
     },
     # the converters' shared options (data_prep/common.py)
-    "data_prep.convert": {"chunk": pos_int(), "workers": nonneg_int(), "image_format": choice("jpg", "png")},
+    "data_prep.convert": {
+        "chunk": pos_int(), "workers": nonneg_int(), "image_format": choice("jpg", "png"),
+        "fit": _FIT, "depth_format": choice("png16", "npy16", nullable=True),
+    },
 }
 
 # pairs that must be ordered: (low key, high key, what)

@@ -8,7 +8,7 @@ from typing import Any
 import lightning as L
 
 from .stream import DEFAULT_NUM_WORKERS, EpochLoader, ShardTrainingSet, Source
-from .views import PAPER_RESOLUTIONS
+from .views import PAPER_RESOLUTIONS, complete_ground_truth, float_images
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +63,8 @@ class ShardDataModule(L.LightningDataModule):
             c["shuffle_buffer"],
             c["seed"],
             sample=sample,
+            uint8_images=True,
+            defer_gt=True,
         )
         if c["val"]:
             # validation: fixed frame count and resolution, no jitter, the same samples every epoch
@@ -76,6 +78,8 @@ class ShardDataModule(L.LightningDataModule):
                 1,
                 c["seed"] + 1,
                 sample=vs,
+                uint8_images=True,
+                defer_gt=True,
             )
 
     def _loader(self, ds: ShardTrainingSet, **resume: Any) -> EpochLoader:
@@ -95,10 +99,16 @@ class ShardDataModule(L.LightningDataModule):
         return self._train_loader
 
     def on_after_batch_transfer(self, batch: Any, dataloader_idx: int) -> Any:
-        """Count the training batches (Lightning calls this once per batch, right before its step)."""
+        """Count the training batches (Lightning calls this once per batch, right before its step), and
+        finish the batch where it is (on the GPU in a GPU run): the images, handed over as uint8, into
+        float32 in [0, 1], and the ground truth made from the depth and poses (the points never cross
+        between processes; 4x fewer bytes from the workers and to the device in all)."""
         trainer = self.trainer
         if self._train_loader is not None and (trainer is None or trainer.training):
             self._train_loader.count_batch()
+        if isinstance(batch, dict) and "images" in batch:
+            batch["images"] = float_images(batch["images"])
+            complete_ground_truth(batch)
         return batch
 
     def _epoch_length(self) -> float:

@@ -30,9 +30,9 @@ import re
 import tarfile
 import time
 from collections import OrderedDict
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -185,6 +185,44 @@ def encode_chunk(
     meta["mask_in_depth"] = mask_in_depth
     files[f"{key}.json"] = json.dumps(meta).encode()
     return files
+
+
+def fit_chunk(chunk: Chunk, resolutions: Sequence[Sequence[int]]) -> Chunk | None:
+    """``chunk`` with every frame stored at the largest size that training at the buckets ``resolutions``
+    reads (:func:`amb3r.data.transforms.fit_frame`), its metadata recording the buckets as ``fit`` (the
+    frames are then centred crops: readers skip that step). A frame without a centred crop (its principal
+    point near a border), which the loader refuses at every read, is left out with a warning; None when no
+    frame is left."""
+    from .transforms import fit_frame
+
+    res = [(int(w), int(h)) for w, h in resolutions]
+    keep, rgb, depth, mask, Ks = [], [], [], [], []
+    for i in range(len(chunk)):
+        m = None if chunk.mask is None else np.asarray(chunk.mask[i], dtype=bool)
+        try:
+            r, d, m, K = fit_frame(np.asarray(chunk.rgb[i]), np.asarray(chunk.depth[i], np.float32), m,
+                                   np.asarray(chunk.intrinsics[i], np.float64), res)  # fmt: skip
+        except DataError as exc:
+            log.warning("%s/%s frame %s left out: %s", chunk.dataset, chunk.scene, chunk.frame_ids[i], exc)
+            continue
+        keep.append(i)
+        rgb.append(np.ascontiguousarray(r))
+        depth.append(np.ascontiguousarray(d))
+        mask.append(None if m is None else np.ascontiguousarray(m))
+        Ks.append(K)
+    if not keep:
+        return None
+    return replace(
+        chunk,
+        frame_ids=[chunk.frame_ids[i] for i in keep],
+        rgb=rgb,
+        depth=depth,
+        mask=None if chunk.mask is None else mask,
+        intrinsics=np.stack(Ks),
+        poses=np.asarray(chunk.poses)[keep],
+        timestamps=None if chunk.timestamps is None else [chunk.timestamps[i] for i in keep],
+        extra={**chunk.extra, "fit": [list(r) for r in res]},
+    )
 
 
 class RawChunk:
@@ -469,11 +507,13 @@ def write_job(
     max_samples: int = 64,
     max_bytes: int = 1 << 30,
     info: dict | None = None,
+    fit: Sequence[Sequence[int]] | None = None,
 ) -> dict:
     """Write the ``(chunk, key)`` pairs of one job into shards ``{job}-NNNN.tar`` and mark it done.
 
     A finished job (``{job}.done.json`` present) is skipped; leftovers of an interrupted one are removed.
-    Returns the job record (shards, counts, and ``info``).
+    ``fit`` ``[(W, H), ...]``: the training buckets the shards are for; every frame is stored at the
+    largest size they read (:func:`fit_chunk`). Returns the job record (shards, counts, and ``info``).
     """
     out = Path(out)
     done = out / f"{job}.done.json"
@@ -484,6 +524,8 @@ def write_job(
         stale.unlink()
     with ShardWriter(out, job, max_samples, max_bytes) as w:
         for chunk, key in chunks:
+            if fit is not None and (chunk := fit_chunk(chunk, fit)) is None:
+                continue
             w.write(
                 encode_chunk(chunk, key, image_format, depth_format, depth_scale),
                 chunk.scene_type,
@@ -492,6 +534,8 @@ def write_job(
                 chunk.scene,
             )
     record = {"job": job, "format": FORMAT_VERSION, "shards": w.shards, **(info or {})}
+    if fit is not None:
+        record["fit"] = [list(map(int, r)) for r in fit]
     _atomic_json(done, record)
     return record
 

@@ -161,6 +161,11 @@ class ShardTrainingSet(IterableDataset):
         seed: base seed; the epoch is set with :meth:`set_epoch` (done by :class:`EpochLoader`).
         rank, world_size: override the distributed setting (tests).
         sample: :class:`SampleConfig` fields.
+        uint8_images: batches carry ``images`` as uint8 (the consumer converts them with
+            :func:`amb3r.data.views.float_images`; :class:`amb3r.data.ShardDataModule` does on the device).
+        defer_gt: batches carry what the ground truth is made of (``build_sample(defer_gt=True)``); the
+            consumer completes them with :func:`amb3r.data.views.complete_ground_truth` (the DataModule
+            does on the device).
     """
 
     def __init__(
@@ -176,8 +181,11 @@ class ShardTrainingSet(IterableDataset):
         world_size: int | None = None,
         sample: SampleConfig | dict | None = None,
         max_retries: int = 20,
+        uint8_images: bool = False,
+        defer_gt: bool = False,
     ):
         super().__init__()
+        self.uint8_images, self.defer_gt = bool(uint8_images), bool(defer_gt)
         self.sources = [s if isinstance(s, Source) else Source(**s) for s in sources]
         self.samples_per_epoch, self.batch_size = int(samples_per_epoch), int(batch_size)
         self.views = (int(views[0]), int(views[1]))
@@ -247,7 +255,8 @@ class ShardTrainingSet(IterableDataset):
                 k, chunk = mix.next()
                 for _attempt in range(self.max_retries):
                     try:
-                        s = build_sample(chunk, n_views, size, rng, self.sample_cfg, dry=dry)
+                        s = build_sample(chunk, n_views, size, rng, self.sample_cfg, dry, self.uint8_images,
+                                         self.defer_gt)  # fmt: skip
                         if not dry:
                             s["source"] = self.sources[k].name
                         batch.append(s)

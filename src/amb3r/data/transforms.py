@@ -78,14 +78,23 @@ def rescale_crop(
 
 
 def crop_resize_to(
-    rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray | None, K: np.ndarray, width: int, height: int
+    rgb: np.ndarray,
+    depth: np.ndarray,
+    mask: np.ndarray | None,
+    K: np.ndarray,
+    width: int,
+    height: int,
+    centred: bool = False,
 ):
     """DUSt3R-style crop/resize to exactly ``width x height`` (reference loader, steps 4a, c, d):
 
-    a. the largest window centred on the principal point; c. rescale by the smallest factor that makes
+    a. the largest window centred on the principal point (skipped when ``centred``: a frame that is such
+    a window already, as :func:`fit_frame` stores them); c. rescale by the smallest factor that makes
     both sides at least the target; d. centre-crop to the target. Intrinsics follow exactly.
     """
-    return rescale_crop(*centre_crop(rgb, depth, mask, K), width, height)
+    if not centred:
+        rgb, depth, mask, K = centre_crop(rgb, depth, mask, K)
+    return rescale_crop(rgb, depth, mask, K, width, height)
 
 
 # camera-new-from-camera-old of a clockwise quarter turn of the image: x' = -y, y' = x, z' = z
@@ -121,6 +130,7 @@ def fit_to_bucket(
     width: int,
     height: int,
     rng: np.random.Generator | None = None,
+    centred: bool = False,
 ):
     """The reference's crop/resize with its orientation rule (docs/reference.md Training §2.3 steps 4
     and 8), to exactly ``width x height`` for a landscape target (``width > height``):
@@ -129,9 +139,11 @@ def fit_to_bucket(
     and then turned to landscape (:func:`rotate_to_landscape`); a nearly square crop (0.9 < H/W < 1.1) is
     treated so with probability 0.5 (``rng``; never without one). Square and portrait targets are fitted
     without turning. Returns rgb, depth, mask, K and ``rotated`` (bool): when True the caller must
-    right-multiply the frame's camera-to-world rotation by ``ROT_CW.T``.
+    right-multiply the frame's camera-to-world rotation by ``ROT_CW.T``. ``centred``: as
+    :func:`crop_resize_to`.
     """
-    rgb, depth, mask, K = centre_crop(rgb, depth, mask, K)
+    if not centred:
+        rgb, depth, mask, K = centre_crop(rgb, depth, mask, K)
     h, w = depth.shape
     turn = False
     if width > height:
@@ -141,6 +153,44 @@ def fit_to_bucket(
         return (*rescale_crop(rgb, depth, mask, K, width, height), False)
     rgb, depth, mask, K = rescale_crop(rgb, depth, mask, K, height, width)
     return (*rotate_to_landscape(rgb, depth, mask, K), True)
+
+
+def _fit_targets(w: int, h: int, resolutions) -> list[tuple[int, int]]:
+    """The ``(width, height)`` targets :func:`fit_to_bucket` / :func:`crop_resize_to` may rescale a
+    centred ``w x h`` crop to for the buckets ``resolutions``: each bucket as it is and, for a landscape
+    bucket and a crop that is not clearly landscape (h / w > 0.9), also turned (the portrait fit)."""
+    out = []
+    for W, H in resolutions:
+        out.append((int(W), int(H)))
+        if W > H and h / w > 0.9:
+            out.append((int(H), int(W)))
+    return out
+
+
+def fit_frame(
+    rgb: np.ndarray, depth: np.ndarray, mask: np.ndarray | None, K: np.ndarray, resolutions
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+    """A frame stored at the largest size that training at the buckets ``resolutions [(W, H), ...]`` reads.
+
+    The centred crop (:func:`centre_crop`, the loader's first step), then the rescale of
+    :func:`rescale_crop` for the bucket (or its turned portrait fit) that needs the largest scale, without
+    the final crop; never enlarged. Read with ``centred=True`` (:func:`crop_resize_to`,
+    :func:`fit_to_bucket`; the loader does for chunks whose metadata has ``fit``), the result gives at that
+    bucket exactly the pixels of reading the original (a crop, no second resampling); the other buckets
+    resample it once more, from a frame at least as large as each needs. Saves the decode and resize of
+    the original's extra pixels at every read. Returns rgb, depth, mask and K as :func:`crop`.
+    """
+    rgb, depth, mask, K = centre_crop(rgb, depth, mask, K)
+    h, w = depth.shape
+    targets = _fit_targets(w, h, resolutions)
+    if not targets:
+        return rgb, depth, mask, K
+    # the scale rescale_crop applies for each target (same expression), the largest one kept
+    s, (tw, th) = max((max(tw / w, th / h) + 1e-8, (tw, th)) for tw, th in targets)
+    nw, nh = max(int(np.floor(w * s)), tw), max(int(np.floor(h * s)), th)
+    if nw >= w or nh >= h:
+        return rgb, depth, mask, K
+    return resize(rgb, depth, mask, K, nw, nh)
 
 
 def color_jitter(
@@ -216,14 +266,14 @@ def normalize_gt(
     E = torch.linalg.inv(pose)  # world-to-camera (S, 4, 4)
     E_rel = E @ pose[0]  # E_i · E_0^-1
     R0, t0 = E[0, :3, :3], E[0, :3, 3]
-    if torch.equal(E[0], torch.eye(4, dtype=E.dtype)):
+    if torch.equal(E[0], torch.eye(4, dtype=E.dtype, device=E.device)):
         X = world_points  # already in frame 0's camera (the loader's case): skip an (S, H, W, 3) product
     else:
         X = world_points @ R0.T.to(world_points.dtype) + t0.to(world_points.dtype)
     m = valid.to(X.dtype)
-    sigma = ((X.norm(dim=-1) * m).sum(dtype=torch.float64) / (m.sum(dtype=torch.float64) + 1e-3)).clamp(
-        1e-6, 1e6
-    )
+    x, y, z = X.unbind(-1)
+    dist = (x * x).addcmul_(y, y).addcmul_(z, z).sqrt_()  # ‖X‖ at ~3x X.norm(dim=-1)'s speed (3-vectors)
+    sigma = ((dist * m).sum(dtype=torch.float64) / (m.sum(dtype=torch.float64) + 1e-3)).clamp(1e-6, 1e6)
     X = X / sigma.to(X.dtype)
     ext = E_rel[:, :3, :4].clone()
     ext[:, :, 3] /= sigma
@@ -233,7 +283,7 @@ def normalize_gt(
         # x is a fresh tensor here (a quotient or a cast), so clean it in place: no extra (S, H, W, 3) copy
         return x.to(torch.float32).nan_to_num_(nan=0.0, posinf=0.0, neginf=0.0)
 
-    pose_rel = torch.eye(4, dtype=torch.float64).repeat(len(ext), 1, 1)
+    pose_rel = torch.eye(4, dtype=torch.float64, device=ext.device).repeat(len(ext), 1, 1)
     pose_rel[:, :3, :3] = ext[:, :, :3].transpose(1, 2)
     pose_rel[:, :3, 3] = -(ext[:, :, :3].transpose(1, 2) @ ext[:, :, 3:])[..., 0]
     return {

@@ -94,6 +94,8 @@ def build_sample(
     rng: np.random.Generator,
     cfg: SampleConfig | None = None,
     dry: bool = False,
+    uint8_images: bool = False,
+    defer_gt: bool = False,
 ) -> dict | None:
     """A training sample of ``n_views`` frames at ``size = (W, H)``: the reference frame from ``chunk``,
     the others from the pose-nearest frames of its whole scene (``chunk.scene``; format 1: the chunk).
@@ -101,6 +103,12 @@ def build_sample(
     ``dry``: do everything that draws from ``rng`` or can fail (decode, crop, jitter, the validity check)
     but not the ground truth and tensors, and return None: replaying a stream (mid-epoch resume) keeps
     ``rng`` and the retries exactly as in the original run.
+
+    ``uint8_images``: ``images`` as uint8 (4x fewer bytes to hand from a loader worker to the training
+    process and to the device, which converts them with :func:`float_images`). ``defer_gt``: instead of
+    the ground truth, what it is made of: ``depth_m (S, H, W)`` metres, ``pose_c0 (S, 4, 4)`` float64
+    camera-to-camera-0; :func:`complete_ground_truth` (on the device) makes the same ground truth from them,
+    and the points, 2.5x the depth's bytes, never cross between processes.
 
     Returns tensors ``images (S, 3, H, W)`` in [0, 1]; normalised GT in frame 0's camera: ``depth (S, H, W)``,
     ``world_points (S, H, W, 3)``, ``extrinsics (S, 3, 4)``, ``pose (S, 4, 4)``; ``valid_mask (S, H, W)``,
@@ -131,10 +139,12 @@ def build_sample(
         if cfg.depth_percentile is not None and (depth > 0).any():
             # over all pixels, invalid zeros included, as the reference (docs/training.md, deviations)
             depth[depth > np.percentile(depth, cfg.depth_percentile)] = 0
+        centred = "fit" in meta  # stored as centred crops (amb3r.data.shards.fit_chunk)
         if cfg.rotate_portrait:
-            rgb, depth, _, K, turned = fit_to_bucket(rgb, depth, None, src.intrinsics[i], W, H, rng)
+            rgb, depth, _, K, turned = fit_to_bucket(rgb, depth, None, src.intrinsics[i], W, H, rng, centred)
         else:
-            (rgb, depth, _, K), turned = crop_resize_to(rgb, depth, None, src.intrinsics[i], W, H), False
+            crop = crop_resize_to(rgb, depth, None, src.intrinsics[i], W, H, centred)
+            (rgb, depth, _, K), turned = crop, False
         rotated.append(turned)
         if cfg.jitter_p > 0 or cfg.grayscale_p > 0:
             b, c, s, h = cfg.jitter
@@ -158,11 +168,10 @@ def build_sample(
     pose_w = torch.from_numpy(poses)
     pose = torch.linalg.inv(pose_w[0]) @ pose_w  # camera-to-camera-0
     pose[0] = torch.eye(4, dtype=pose.dtype)  # exactly (lets normalize_gt skip re-expressing the points)
-    pts = depth_to_world_points(depth, K, pose)
-    gt = normalize_gt(pose, pts, depth, valid)
-    images = torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2).float().div_(255.0)  # one float copy
+    gt = {"depth_m": depth, "pose_c0": pose} if defer_gt else sample_ground_truth(depth, K, pose, valid)
+    images = torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2)
     return {
-        "images": images,
+        "images": images if uint8_images else float_images(images),
         **gt,
         "valid_mask": valid,
         "intrinsics": K.float(),
@@ -173,6 +182,35 @@ def build_sample(
         "scene_type": chunk.meta["scene_type"],
         "frame_ids": [src.frame_ids[i] for i in idx],
     }
+
+
+def sample_ground_truth(
+    depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor, valid: torch.Tensor
+) -> dict[str, torch.Tensor]:
+    """A sample's normalised ground truth (:func:`amb3r.data.transforms.normalize_gt`) from its depth
+    ``(S, H, W)`` in metres, intrinsics ``(S, 3, 3)``, camera-to-camera-0 ``pose (S, 4, 4)`` and ``valid``."""
+    return normalize_gt(pose, depth_to_world_points(depth, K, pose), depth, valid)
+
+
+def complete_ground_truth(batch: dict) -> dict:
+    """A batch of :func:`build_sample` ``(defer_gt=True)`` samples completed in place with the ground truth
+    that ``build_sample`` would have made (same functions, sample by sample), where the batch is (the
+    GPU in a GPU run); other batches are returned unchanged."""
+    if "depth_m" not in batch:
+        return batch
+    depth, pose = batch.pop("depth_m"), batch.pop("pose_c0")
+    gts = [sample_ground_truth(depth[b], batch["intrinsics"][b], pose[b], batch["valid_mask"][b])
+           for b in range(len(depth))]  # fmt: skip
+    for k in gts[0]:
+        batch[k] = torch.stack([g[k] for g in gts])
+    return batch
+
+
+def float_images(images: torch.Tensor) -> torch.Tensor:
+    """uint8 images (any shape) as float32 in [0, 1] (one float copy); float images pass through."""
+    if images.dtype != torch.uint8:
+        return images
+    return images.float().div_(255.0)
 
 
 def collate(samples: list[dict]) -> dict:
