@@ -193,7 +193,54 @@ def profile_1b_cpu(frames: int, size: int, threads: int, top: int) -> dict:
     ops = [{"op": e.key, "self_s": e.self_cpu_time_total / 1e6, "share": e.self_cpu_time_total / total,
             "calls": e.count} for e in rows]  # fmt: skip
     return {"frames": frames, "size": size, "threads": threads, "seconds": seconds, "warmup_s": warm,
-            "share": share, "top_ops": ops, "peak_rss_mib": peak_rss_mb()}  # fmt: skip
+            "share": share, "top_ops": ops, "peak_rss_mib": peak_rss_mb(),
+            "roofline": roofline_1b(model, images, seconds, share["gemm"], threads)}  # fmt: skip
+
+
+def gemm_peak(threads: int, repeats: int = 5) -> float:
+    """The CPU's attainable fp32 GEMM rate (FLOP/s): the best of ``repeats`` square products of 1024,
+    2048 and 4096 (MKL's best case)."""
+    torch.set_num_threads(threads)
+    best = 0.0
+    for n in (1024, 2048, 4096):
+        a, b = torch.rand(n, n), torch.rand(n, n)
+        out = torch.empty(n, n)
+        for _ in range(repeats + 1):  # the first call warms up
+            t0 = time.perf_counter()
+            torch.mm(a, b, out=out)
+            best = max(best, 2 * n**3 / (time.perf_counter() - t0))
+    return best
+
+
+def roofline_1b(model: torch.nn.Module, images: torch.Tensor, seconds: float, product_share: float,
+                threads: int) -> dict:  # fmt: skip
+    """How fast the forward could be if every dense product (Linear, conv, attention's two products)
+    ran at the square-GEMM peak and everything else took no time at all: the floor that no re-layout
+    of the same arithmetic can pass. FLOPs are counted with ``torch.utils.flop_counter``."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    # no_grad, not inference_mode: the counter's module hooks need autograd-capable tensors
+    model.requires_grad_(False)
+    with torch.no_grad(), FlopCounterMode(display=False) as counter:
+        model(images)
+    by_op: dict[str, int] = {}
+    for op, n in counter.get_flop_counts()["Global"].items():
+        by_op[str(op).split(".")[1] if "." in str(op) else str(op)] = int(n)
+    flops = sum(by_op.values())
+    attention = sum(n for op, n in by_op.items() if "attention" in op)
+    products_s = seconds * product_share
+    peak = gemm_peak(threads)
+    return {
+        "flops": flops,
+        "flops_by_op": by_op,
+        "gemm_peak_flops_per_s": peak,
+        "products_achieved_flops_per_s": (flops - attention) / products_s,
+        # every FLOP at the peak and nothing else: the bound no rewrite of the same arithmetic passes
+        "floor_products_at_peak_s": flops / peak,
+        # the Linear / conv products at the peak, attention and the rest as measured
+        "floor_with_rest_s": (flops - attention) / peak + seconds * (1 - product_share),
+        "forward_s": seconds,
+    }
 
 
 def bf16_block_check(threads: int, tokens: int, repeats: int) -> dict:
@@ -270,6 +317,40 @@ def rope_block_ab(threads: int, frames: int, size: int, repeats: int) -> dict:
             "bitwise_equal": bool(torch.equal(outs["ours"], outs["previous"]))}  # fmt: skip
 
 
+def bf16_1b_cpu(frames: int, size: int, threads: int, repeats: int) -> dict:
+    """VGGT-1B on the CPU in float32 against ``autocast_cpu`` (the aggregator under CPU bf16 autocast,
+    the heads in float32, as the reference runs it on a GPU), calls alternating on one model. Errors are
+    relative to the float32 output: max |d| / max |fp32| per output, and the median per-pixel relative
+    depth error. Random weights (the real ones are not on this machine): the error a checkpoint gives
+    may differ."""
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    model = build("vggt_1b", "cpu")
+    images = torch.rand(1, frames, 3, size, size)
+    times: dict[str, list[float]] = {"fp32": [], "bf16": []}
+    outs: dict[str, dict] = {}
+    with torch.inference_mode():
+        for i in range(repeats + 1):  # the first round warms up
+            for name in ("fp32", "bf16") if i % 2 == 0 else ("bf16", "fp32"):
+                model.autocast_cpu = name == "bf16"
+                t0 = time.perf_counter()
+                outs[name] = model(images)
+                if i:
+                    times[name].append(time.perf_counter() - t0)
+    model.autocast_cpu = False
+    med = {k: statistics.median(v) for k, v in times.items()}
+    err = {}
+    for key in ("depth", "world_points", "pose_enc"):
+        a, b = outs["fp32"][key].double(), outs["bf16"][key].double()
+        err[key] = float((a - b).abs().max() / a.abs().max())
+    d32, d16 = outs["fp32"]["depth"].double(), outs["bf16"]["depth"].double()
+    err["depth_median_rel"] = float(((d16 - d32).abs() / d32.abs()).median())
+    return {"frames": frames, "size": size, "threads": threads, "repeats": repeats, "seconds": med,
+            "bf16_over_fp32": med["bf16"] / med["fp32"], "rel_err": err,
+            "cpu_bf16": "avx512_bf16" in Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists()
+            else None}  # fmt: skip
+
+
 def _previous_block_forward(self, x: torch.Tensor, rope=None) -> torch.Tensor:
     """The block body before the fused residual (layer scale, then add)."""
     x = x + self.ls1(self.attn(self.norm1(x), rope=rope))
@@ -320,6 +401,7 @@ def main() -> None:
     ap.add_argument("--profile-1b", action="store_true", help="profile VGGT-1B on the CPU and exit")
     ap.add_argument("--rope-ab", action="store_true", help="time one block, previous vs fused RoPE, and exit")
     ap.add_argument("--ab-1b", action="store_true", help="VGGT-1B on the CPU, previous vs current, and exit")
+    ap.add_argument("--bf16-1b", action="store_true", help="VGGT-1B on the CPU, fp32 vs bf16, and exit")
     ap.add_argument("--size", type=int, default=224, help="--profile-1b: square image size")
     ap.add_argument("--_child", nargs=2, metavar=("MODEL", "FRAMES"), help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -342,6 +424,23 @@ def main() -> None:
             out = ROOT / "benchmarks" / "results" / "frontend_ab_1b.json"
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(r, indent=2))
+        return
+    if args.bf16_1b:
+        frames = args.frames[0] if args.frames != [1, 4, 8, 16, 32] else 2
+        r = bf16_1b_cpu(frames, args.size, args.threads, args.repeats)
+        e = r["rel_err"]
+        print(
+            f"VGGT-1B CPU, {frames} x {args.size}^2, {args.threads} threads: "
+            f"fp32 {r['seconds']['fp32']:.2f} s, "
+            f"autocast_cpu (bf16 aggregator) {r['seconds']['bf16']:.2f} s ({r['bf16_over_fp32']:.3f}x); "
+            f"max rel err depth {e['depth']:.1e}, points {e['world_points']:.1e}, pose {e['pose_enc']:.1e}; "
+            f"median per-pixel depth {e['depth_median_rel']:.1e}; avx512_bf16: {r['cpu_bf16']}"
+        )
+        out = args.out
+        if out == ROOT / "benchmarks" / "results" / "frontend.json":
+            out = ROOT / "benchmarks" / "results" / "frontend_bf16_1b.json"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps({**r, "torch": torch.__version__}, indent=2))
         return
     if args.rope_ab:
         frames = args.frames[0] if args.frames != [1, 4, 8, 16, 32] else 2
@@ -368,6 +467,16 @@ def main() -> None:
         )
         for o in prof["top_ops"]:
             print(f"  {o['op']:<50} {o['self_s']:>8.3f} s {o['share']:>6.1%} {o['calls']:>6}")
+        roof = prof["roofline"]
+        print(
+            f"roofline: {roof['flops'] / 1e12:.3f} TFLOP; square-GEMM peak "
+            f"{roof['gemm_peak_flops_per_s'] / 1e9:.1f} GFLOP/s; products run at "
+            f"{roof['products_achieved_flops_per_s'] / 1e9:.1f} GFLOP/s; floor (all FLOPs at peak, "
+            f"nothing else) {roof['floor_products_at_peak_s']:.2f} s = "
+            f"{roof['floor_products_at_peak_s'] / prof['seconds']:.3f} of this forward; at peak + the rest "
+            f"as measured {roof['floor_with_rest_s']:.2f} s = "
+            f"{roof['floor_with_rest_s'] / prof['seconds']:.3f}"
+        )
         print(
             f"one block, {check['tokens']} tokens x 2 frames: fp32 {check['fp32_s']:.3f} s, bf16 autocast "
             f"{check['bf16_s']:.3f} s ({check['bf16_over_fp32']:.2f}x), "

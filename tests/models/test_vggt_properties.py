@@ -240,6 +240,34 @@ def test_bf16_autocast_on_cuda_keeps_heads_in_float32(tiny_model, close):
     assert close(out["depth"].cpu(), ref["depth"]) <= 5e-2
 
 
+def test_cpu_autocast_is_opt_in_and_keeps_heads_in_float32(tiny_model, tiny_kwargs, close):
+    """``autocast_cpu``: the aggregator under CPU bf16 autocast, the heads in float32 (the reference's GPU
+    precision plan); off (the default) the CPU ignores ``autocast_dtype`` and computes float32 exactly."""
+    reference = tiny_model("dinov2")
+    kwargs = {**tiny_kwargs("dinov2"), "autocast_dtype": "bfloat16"}
+    images = _images(1, 3)
+    block_dtypes: list[torch.dtype] = []
+    outs = {}
+    for on in (False, True):
+        model = VGGT(**kwargs, autocast_cpu=on).eval()
+        model.load_state_dict(reference.state_dict())
+        hook = model.aggregator.frame_blocks[0].attn.qkv.register_forward_hook(
+            lambda _m, _i, out: block_dtypes.append(out.dtype)
+        )
+        with torch.no_grad():
+            outs[on] = model(images)
+        hook.remove()
+    with torch.no_grad():
+        ref = reference(images)
+    assert block_dtypes == [torch.float32, torch.bfloat16]
+    for key in ("depth", "world_points", "pose_enc"):
+        assert torch.equal(outs[False][key], ref[key]), key
+        assert outs[True][key].dtype == torch.float32, key
+        assert not torch.equal(outs[True][key], ref[key]), key
+    assert close(outs[True]["depth"], ref["depth"]) < 5e-2
+    assert close(outs[True]["pose_enc"], ref["pose_enc"]) < 5e-2
+
+
 def test_aggregator_cast_to_bf16_runs_with_float32_heads(tiny_model, tiny_kwargs, close):
     """AMB3R casts the aggregator's weights to bf16 (prepare('bf16')); the heads stay float32."""
     reference = tiny_model("dinov2")

@@ -49,6 +49,13 @@ def window_means(values: list[float], windows: int = 5) -> list[float]:
     return [sum(values[i * n : (i + 1) * n]) / n for i in range(windows)]
 
 
+def worst_later_window(values: list[float], windows: int = 5) -> float:
+    """The highest mean of the windows after the first, over the first window's mean: < 1 when the fit
+    never falls back to where it started (a diverging run ends above 1)."""
+    w = window_means(values, windows)
+    return max(w[1:]) / w[0]
+
+
 def fit_ratio(values: list[float], tail: int = 10) -> float:
     """First value over the best of the last ``tail``: how many times lower the fit ends."""
     return values[0] / min(values[-tail:])

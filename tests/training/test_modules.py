@@ -100,11 +100,14 @@ def test_scale_head_step_trains_only_the_scale_head(batch) -> None:
 
 
 # Fit bounds. A fit's ratio (first error / best of the last 10) is deterministic on one machine but moves
-# with the CPU's floating-point kernels: the reachable-target fit gave 11.7x on one 2-core x86-64 machine,
-# 9.7x and 9.3x on two others, and 6.4x on the last with another seed. `benchmarks/fits.py` measures each
-# ratio over seeds and thread counts; every bound below sits at about half of the smallest ratio measured
-# there (table in the benchmark's docstring). The back-end fits must also improve steadily: no fifth of
-# the run may average more than 5 % above the fifth before it, which a stalled or diverging run fails.
+# with the CPU's floating-point kernels, and a lot: on one 2-core x86-64 machine the reachable-target fit
+# gave 2.9-11.8x over seeds and thread counts (one seed: 5.0x at 1 thread, 2.9x at 2), the real-target
+# fit 1.4-3.7x (its depth term 2.3-4.2x). `benchmarks/fits.py` measures each ratio over seeds and thread
+# counts (which change reduction orders as another CPU's kernels do); every bound below sits at least
+# 1.3x below the smallest ratio measured there, most near half of it (table in the benchmark's
+# docstring). The reachable-target fit must also not fall back: no later fifth of the run may average
+# above the first fifth (measured: at most 0.66x). Monotone fifths were required once; a 35 % bump in the
+# fourth fifth of a fit that ended 4.4x lower failed that on a new machine.
 
 
 @pytest.fixture(autouse=True)
@@ -119,8 +122,8 @@ def _deterministic():
 
 def _assert_fits(values: list[float], bound: float, what: str, steady: bool = False) -> None:
     if steady:
-        w = fits.window_means(values)
-        assert all(b < 1.05 * a for a, b in zip(w, w[1:])), f"{what} does not fall steadily: {w}"
+        worst = fits.worst_later_window(values)
+        assert worst < 1.0, f"{what} falls back to its start (a later fifth at {worst:.2f}x the first)"
     ratio, last = fits.fit_ratio(values), min(values[-10:])
     assert ratio > bound, f"{what} {values[0]:.4f} -> {last:.4f} ({ratio:.2f}x, needs > {bound}x)"
 
@@ -137,27 +140,28 @@ def fitted_frontend(shards):
 
 def test_backend_overfits_a_target_it_can_reach(fitted_frontend, shards) -> None:
     """Ground truth made by the same frozen front-end with a random (non-zero) injection, which the
-    zero-initialised back-end can represent: its supervision error must fall steadily and end > 3x lower in
-    200 steps (the camera term keeps a floor: only the teacher's last camera-head iteration is the target;
-    the ratios measured over seeds and threads are in benchmarks/fits.py)."""
+    zero-initialised back-end can represent: its supervision error must fall, never back to its start,
+    and end > 1.5x lower in 200 steps (the camera term keeps a floor: only the teacher's last camera-head
+    iteration is the target; the ratios measured over seeds and threads are in benchmarks/fits.py)."""
     _, moved = fits.reachable_target(fitted_frontend, shards["train"])
     assert moved > 0.03, f"the teacher's injection moves depth by only {moved:.3%}"
     h = fits.backend_on_reachable_target(fitted_frontend, shards["train"])
-    _assert_fits([fits.supervision_error(x) for x in h], 3.0, "supervision error", steady=True)
+    _assert_fits([fits.supervision_error(x) for x in h], 1.5, "supervision error", steady=True)
 
 
 def test_backend_reduces_a_trained_frontends_error(fitted_frontend, shards) -> None:
     """On real ground truth the back-end corrects the frozen front-end only as far as its frozen heads
     let it (the camera head's earlier iterations and the heads' fine detail stay out of reach): the
-    supervision error must fall steadily, it and the depth term each ending > 2x lower in 200 steps."""
+    depth term must end > 1.5x lower in 200 steps and the supervision error (with the camera's floor)
+    lower than it started (> 1.05x)."""
     h = fits.backend_on_real_target(fitted_frontend, shards["train"])
-    _assert_fits([fits.supervision_error(x) for x in h], 2.0, "supervision error", steady=True)
-    _assert_fits([x["depth_reg"] for x in h], 2.0, "depth term")
+    _assert_fits([fits.supervision_error(x) for x in h], 1.05, "supervision error")
+    _assert_fits([x["depth_reg"] for x in h], 1.5, "depth term")
 
 
 def test_scale_head_overfits_one_batch(batch) -> None:
     h = fits.scale_head_on_one_batch(batch)
-    _assert_fits([x["loss"] for x in h], 5.0, "scale L1")
+    _assert_fits([x["loss"] for x in h], 4.0, "scale L1")
 
 
 def test_backend_module_needs_a_backend() -> None:

@@ -11,6 +11,7 @@ zero_conv: true       # false: residual injections ("w/o zero conv" ablation)
 patch_size: 14
 point_grid_factor: 2  # points per patch side (2: the released H/7 x W/7 grid; 4, 8: denser, same parameters)
 chunk_size: 50000     # points per KNN chunk
+coord_frequencies: 0  # released: 0. F > 0: Fourier features of each point's position join its feature (ablation)
 downblock_conv_impl: auto  # auto: Winograd F(4x4,3x3) in CPU fp32 inference (>= 256 channels) | direct
 ptv3:
   in_channels: 1024

@@ -5,6 +5,9 @@ _target_: amb3r.models.VGGT
 checkpoint: null
 # the aggregator runs under CUDA autocast in this dtype (null: float32); the heads always run in float32
 autocast_dtype: bfloat16
+# the same on the CPU (false: float32, bit-identical to the official model); pays only with native bf16
+# (AVX-512 BF16 / AMX): README, Performance
+autocast_cpu: false
 # recompute transformer blocks in the backward pass (training only)
 activation_checkpointing: false
 # the DPT heads process this many frames at a time, so their memory grows linearly with S

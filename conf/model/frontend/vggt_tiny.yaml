@@ -3,6 +3,7 @@
 _target_: amb3r.models.VGGT
 checkpoint: null
 autocast_dtype: bfloat16
+autocast_cpu: false
 activation_checkpointing: false
 frames_chunk_size: 8
 num_camera_iterations: 4

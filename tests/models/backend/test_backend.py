@@ -117,3 +117,36 @@ def test_denser_point_grid_same_parameters(ptv3_cfg: dict, factor: int) -> None:
         assert not torch.allclose(vfa, plain.voxel_feature_map(enc, dec, pts))  # it does see more points
     with pytest.raises(Exception, match="factor"):
         _tiny_backend(ptv3_cfg, point_grid_factor=3)
+
+
+def test_coordinate_embedding_makes_the_backend_see_where_points_are() -> None:
+    """The released back-end sees positions only relative to the bounding box: shifting the whole point
+    map (by a multiple of the voxel size, on a dyadic lattice so that every step is exact) leaves its
+    feature map unchanged. ``coord_frequencies`` adds the position itself: the same shift changes it. The
+    default adds no parameter (the released layout)."""
+    from training.tiny import BACKEND_KWARGS
+
+    def make(**kw) -> BackEnd:
+        torch.manual_seed(0)
+        return BackEnd(in_dim=32, out_dim=32, token_dim=32, depth=2, voxel_size=0.25, k_neighbors=4,
+                       interp_v2=True, ptv3=BACKEND_KWARGS["ptv3"], **kw).eval()  # fmt: skip
+
+    plain, coords = make(), make(coord_frequencies=4)
+    assert not any(k.startswith("coord_embed") for k in plain.state_dict())
+    assert set(coords.state_dict()) - set(plain.state_dict()) == {
+        "coord_embed.proj.weight",
+        "coord_embed.proj.bias",
+    }
+    coords.load_state_dict(plain.state_dict(), strict=False)
+    # a 2 x 3 patch grid of 14-pixel patches: the 4 x 6 point grid samples one constant 7 x 7 cell each
+    enc, dec = torch.randn(1, 2, 6, 8), torch.randn(1, 2, 6, 24)
+    cells = (torch.randint(-8, 8, (1, 2, 4, 6, 3)) + 0.5) * 0.25
+    pts = cells.repeat_interleave(7, 2).repeat_interleave(7, 3)
+    shift = torch.tensor([2.0, -1.0, 0.5])
+    with torch.no_grad():
+        a, b = plain.voxel_feature_map(enc, dec, pts), plain.voxel_feature_map(enc, dec, pts + shift)
+        assert torch.allclose(a, b, atol=1e-5 * a.abs().max())
+        c, d = coords.voxel_feature_map(enc, dec, pts), coords.voxel_feature_map(enc, dec, pts + shift)
+        assert (c - d).abs().max() > 1e-2 * c.abs().max()
+    with pytest.raises(Exception, match="coord_frequencies"):
+        make(coord_frequencies=-1)

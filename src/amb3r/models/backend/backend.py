@@ -8,6 +8,7 @@ Parameter names equal the released checkpoint's ``backend.*`` keys: ``gate_scale
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -115,6 +116,31 @@ class DownBlock(nn.Module):
         return x
 
 
+class CoordinateEmbedding(nn.Module):
+    """Fourier features of a point's position, projected to the aligner's width (not in the released
+    model: an ablation input, ``coord_frequencies``).
+
+    PTv3 sees positions only through its voxel grid: relative to the bounding box's corner, through
+    neighbourhoods and serialisation order, so its output is (up to quantisation) blind to where the scene
+    sits in the front-end's world frame. The point map's error lives in that frame; this embedding hands the
+    position itself to the back-end: ``[x, sin(2^k π x), cos(2^k π x)]_{k < F}`` per axis → Linear.
+
+    Args:
+        frequencies: number of octaves F (≥ 1).
+        dim: output width.
+    """
+
+    def __init__(self, frequencies: int, dim: int):
+        super().__init__()
+        self.register_buffer("bands", math.pi * 2.0 ** torch.arange(frequencies), persistent=False)
+        self.proj = nn.Linear(3 + 6 * frequencies, dim)
+
+    def forward(self, pts: torch.Tensor) -> torch.Tensor:
+        """pts (..., 3) → (..., dim)."""
+        x = (pts[..., None] * self.bands.to(pts.dtype)).flatten(-2)  # (..., 3F)
+        return self.proj(torch.cat([pts, x.sin(), x.cos()], dim=-1))
+
+
 def resize_grid(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """Bilinear resize (align_corners False, no anti-alias) of (B, S, H, W, C) maps to (B, S, *size, C)."""
     B, S, H, W, C = x.shape
@@ -185,6 +211,8 @@ class BackEnd(ZeroConvInjection, nn.Module):
             gives the back-end more points a frame (an ablation setting; the parameters do not change).
         chunk_size: points per KNN chunk.
         downblock_conv_impl: :class:`DownBlock` ``conv_impl`` (same numbers to 1e-5; "direct" for oneDNN's).
+        coord_frequencies: F > 0 adds a :class:`CoordinateEmbedding` of each point's position to its feature
+            before voxelisation (an ablation input; adds ``coord_embed.*`` parameters); 0 (released): none.
         hash_base: accepted for parity with the reference signature; unused there too.
     """
 
@@ -204,8 +232,11 @@ class BackEnd(ZeroConvInjection, nn.Module):
         hash_base: int = 1024,
         downblock_conv_impl: str = "auto",
         point_grid_factor: int = 2,
+        coord_frequencies: int = 0,
     ):
         super().__init__()
+        if type(coord_frequencies) is not int or coord_frequencies < 0:
+            raise InputError(f"BackEnd: coord_frequencies must be an integer >= 0, got {coord_frequencies!r}")
         self.register_buffer("interp_v2", torch.tensor(bool(interp_v2), dtype=torch.bool))
         self.k_neighbors, self.voxel_size, self.patch_size, self.chunk_size = (
             k_neighbors, voxel_size, patch_size, chunk_size
@@ -219,6 +250,7 @@ class BackEnd(ZeroConvInjection, nn.Module):
         self.downsample = DownBlock(ptv3_out, token_dim, token_dim, conv_impl=downblock_conv_impl,
                                     factor=point_grid_factor)  # fmt: skip
         self.point_grid_factor = point_grid_factor
+        self.coord_embed = CoordinateEmbedding(coord_frequencies, out_dim) if coord_frequencies else None
         self._add_injection(token_dim, depth, zero_conv)
 
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,
@@ -295,7 +327,10 @@ class BackEnd(ZeroConvInjection, nn.Module):
         feat = self.aligner(feat)
         size = (h * self.point_grid_factor, w * self.point_grid_factor)
         pts = resize_grid(world_points.detach(), size)
-        return pts, resize_grid(feat, size)
+        feat = resize_grid(feat, size)
+        if self.coord_embed is not None:
+            feat = feat + self.coord_embed(pts)
+        return pts, feat
 
     def voxel_feature_map(
         self,

@@ -123,7 +123,10 @@ class VGGT(nn.Module):
         checkpoint: optional path or ``hf://`` address loaded strictly after construction (tracking-head
             keys skipped; an AMB3R checkpoint's ``front_end.model.`` part is used).
         autocast_dtype: the aggregator runs under CUDA autocast in this dtype (``None``: off); the heads
-            always run in float32. Ignored on the CPU.
+            always run in float32. Ignored on the CPU unless ``autocast_cpu``.
+        autocast_cpu: run the aggregator under CPU autocast in ``autocast_dtype`` too (off: the CPU runs
+            float32, bit-identical to the official model). Faster only on CPUs with native bfloat16
+            (AVX-512 BF16 / AMX); slower elsewhere (README, Performance).
         activation_checkpointing: recompute every transformer block in the backward pass (whenever
             gradients are enabled, also in eval mode).
         frames_chunk_size: the DPT heads process this many frames at a time (``None``: all).
@@ -145,6 +148,7 @@ class VGGT(nn.Module):
         track_head: Mapping[str, Any] | None = None,
         return_depth_feat: bool | None = None,
         autocast_dtype: str | None = "bfloat16",
+        autocast_cpu: bool = False,
         activation_checkpointing: bool = False,
         frames_chunk_size: int | None = 8,
         num_camera_iterations: int = 4,
@@ -172,6 +176,7 @@ class VGGT(nn.Module):
                 track_head,
             )
         self.autocast_dtype = HALF_DTYPES[autocast_dtype] if autocast_dtype else None
+        self.autocast_cpu = bool(autocast_cpu)
         self.frames_chunk_size = frames_chunk_size
         self.num_camera_iterations = num_camera_iterations
         self.set_activation_checkpointing(activation_checkpointing)
@@ -204,8 +209,10 @@ class VGGT(nn.Module):
 
     @contextlib.contextmanager
     def _aggregator_precision(self, device: torch.device) -> Iterator[None]:
-        if device.type == "cuda" and self.autocast_dtype is not None:
-            with torch.autocast("cuda", dtype=self.autocast_dtype):
+        if self.autocast_dtype is not None and (
+            device.type == "cuda" or (device.type == "cpu" and self.autocast_cpu)
+        ):
+            with torch.autocast(device.type, dtype=self.autocast_dtype):
                 yield
         else:
             yield
