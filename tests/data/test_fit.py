@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -130,3 +131,26 @@ def test_converter_fit_and_depth_format_options(tmp_path, args, ok):
     else:
         assert c.depth(0).shape == (15, 20) and c.meta["fit"] == [[20, 15]]
         assert c.meta["depth_format"] == "png16"
+
+
+def test_reading_fitted_frames_above_their_buckets_warns_once(tmp_path):
+    """Shards stored for 56x42 read at 112x84 are upsampled: one warning naming the folder and sizes (not
+    one per frame); read at a bucket they were stored for, or smaller, nothing is said."""
+    from amb3r.data import views
+
+    kw = dict(scenes=1, seed=3, frames=6, width=112, height=84, chunk=6, scenes_per_shard=1, workers=1,
+              image_format="png")  # fmt: skip
+    write_synthetic_shards(tmp_path / "fit", fit=[(56, 42)], **kw)
+    (fit,) = [c for s in read_index(tmp_path / "fit")["shards"] for c in iter_shard(s["url"])]
+    views._UPSAMPLED.clear()
+    cfg = SampleConfig(k_nearest=6)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        build_sample(fit, 3, (56, 42), np.random.default_rng(0), cfg)
+        build_sample(fit, 3, (42, 28), np.random.default_rng(0), cfg)
+        assert not caught
+        for seed in range(2):
+            build_sample(fit, 3, (112, 84), np.random.default_rng(seed), cfg)
+    (w,) = caught
+    assert "fit" in str(w.message) and "56x42" in str(w.message) and "112x84" in str(w.message)
+    assert str(tmp_path / "fit") in str(w.message)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +23,29 @@ from .transforms import (
 
 # the reference's six training resolutions (W, H): width 518, all sides multiples of 14
 PAPER_RESOLUTIONS = ((518, 392), (518, 336), (518, 294), (518, 266), (518, 210), (518, 154))
+
+
+# (where, target) pairs already warned about in this process: one warning each, not one per frame
+_UPSAMPLED: set[tuple[str, int, int]] = set()
+
+
+def _warn_if_fit_upsamples(source: str, meta: dict, hw: tuple[int, int], width: int, height: int) -> None:
+    """A frame stored for its training buckets (``fit``) and read at a size outside them, larger than
+    it was stored for: it is upsampled (the original might not have been). Warn once per folder of
+    shards and size."""
+    fit = {tuple(map(int, r)) for r in meta["fit"]}
+    if (width, height) in fit or (height, width) in fit:
+        return  # a bucket it was stored for: upsampled only where the original was as small
+    h, w = hw
+    if min(max(width / w, height / h), max(height / w, width / h)) <= 1 + 1e-6:
+        return
+    where = os.path.dirname(source) or source
+    if (where, width, height) not in _UPSAMPLED:
+        _UPSAMPLED.add((where, width, height))
+        buckets = ", ".join(f"{a}x{b}" for a, b in sorted(fit))
+        warnings.warn(f"{where}: frames stored with fit= for {buckets} ({w}x{h}) are upsampled to read at "
+                      f"{width}x{height}; convert without fit= (or with this size) to train at it",
+                      stacklevel=3)  # fmt: skip
 
 
 def scene_pose_distances(poses: np.ndarray, row: int | None = None) -> np.ndarray:
@@ -140,6 +165,8 @@ def build_sample(
             # over all pixels, invalid zeros included, as the reference (docs/training.md, deviations)
             depth[depth > np.percentile(depth, cfg.depth_percentile)] = 0
         centred = "fit" in meta  # stored as centred crops (amb3r.data.shards.fit_chunk)
+        if centred:
+            _warn_if_fit_upsamples(getattr(chunk, "source", "") or chunk.key, meta, depth.shape, W, H)
         if cfg.rotate_portrait:
             rgb, depth, _, K, turned = fit_to_bucket(rgb, depth, None, src.intrinsics[i], W, H, rng, centred)
         else:
