@@ -51,7 +51,7 @@ STAGES: dict[str, dict[str, Any]] = {
     # on object-centric scenes (the default) it is not (README)
     "backend": {
         "samples": 200,
-        "epochs": 10,
+        "epochs": 8,
         "lr": 3.0e-3,
         "fresh_scenes": True,
         "overrides": ["task.loss.scale_align=false", "task.optimizer.weight_decay=0.0"],
