@@ -389,6 +389,19 @@ def ab_1b_cpu(frames: int, size: int, threads: int, repeats: int) -> dict:
             "peak_rss_mib": peak_rss_mb()}  # fmt: skip
 
 
+DEFAULT_OUT = ROOT / "benchmarks" / "results" / "frontend.json"
+
+
+def write_result(out: Path, name: str, doc: dict) -> Path:
+    """Write one mode's JSON to ``out``, or to ``results/frontend_<name>.json`` when ``--out`` was left
+    at the tiny-config table's default."""
+    if out == DEFAULT_OUT:
+        out = out.with_name(f"frontend_{name}.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(doc, indent=2))
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, nargs="+", default=[1, 4, 8, 16, 32])
@@ -397,7 +410,7 @@ def main() -> None:
     ap.add_argument("--no-cpu", action="store_true", help="skip the tiny CPU run")
     ap.add_argument("--no-cuda", action="store_true", help="skip VGGT-1B even when CUDA exists")
     ap.add_argument("--checkpoint", default=None, help="VGGT-1B weights for the CUDA run (optional)")
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "frontend.json")
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--profile-1b", action="store_true", help="profile VGGT-1B on the CPU and exit")
     ap.add_argument("--rope-ab", action="store_true", help="time one block, previous vs fused RoPE, and exit")
     ap.add_argument("--ab-1b", action="store_true", help="VGGT-1B on the CPU, previous vs current, and exit")
@@ -410,8 +423,9 @@ def main() -> None:
         print(json.dumps(child(args._child[0], int(args._child[1]), args.repeats, args.threads)))
         return
 
+    # the single-model modes time 2 frames unless --frames names others
+    frames = args.frames[0] if args.frames != ap.get_default("frames") else 2
     if args.ab_1b:
-        frames = args.frames[0] if args.frames != [1, 4, 8, 16, 32] else 2
         r = ab_1b_cpu(frames, args.size, args.threads, args.repeats)
         print(
             f"VGGT-1B fp32 CPU, {frames} x {args.size}^2, {args.threads} threads: previous "
@@ -419,14 +433,9 @@ def main() -> None:
             f"(ours / previous {r['ours_over_previous']:.3f}); max rel diff "
             f"{max(r['max_rel_diff'].values()):.1e}"
         )
-        out = args.out
-        if out == ROOT / "benchmarks" / "results" / "frontend.json":
-            out = ROOT / "benchmarks" / "results" / "frontend_ab_1b.json"
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(r, indent=2))
+        write_result(args.out, "ab_1b", r)
         return
     if args.bf16_1b:
-        frames = args.frames[0] if args.frames != [1, 4, 8, 16, 32] else 2
         r = bf16_1b_cpu(frames, args.size, args.threads, args.repeats)
         e = r["rel_err"]
         print(
@@ -436,28 +445,18 @@ def main() -> None:
             f"max rel err depth {e['depth']:.1e}, points {e['world_points']:.1e}, pose {e['pose_enc']:.1e}; "
             f"median per-pixel depth {e['depth_median_rel']:.1e}; avx512_bf16: {r['cpu_bf16']}"
         )
-        out = args.out
-        if out == ROOT / "benchmarks" / "results" / "frontend.json":
-            out = ROOT / "benchmarks" / "results" / "frontend_bf16_1b.json"
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps({**r, "torch": torch.__version__}, indent=2))
+        write_result(args.out, "bf16_1b", {**r, "torch": torch.__version__})
         return
     if args.rope_ab:
-        frames = args.frames[0] if args.frames != [1, 4, 8, 16, 32] else 2
         r = rope_block_ab(args.threads, frames, args.size, args.repeats)
         print(
             f"VGGT-1B block, {r['frames']} x {r['tokens']} tokens, {r['threads']} threads: previous RoPE "
             f"{r['seconds']['previous']:.3f} s, fused {r['seconds']['ours']:.3f} s "
             f"(ours / previous {r['ours_over_previous']:.3f}), bitwise equal: {r['bitwise_equal']}"
         )
-        out = args.out
-        if out == ROOT / "benchmarks" / "results" / "frontend.json":
-            out = ROOT / "benchmarks" / "results" / "frontend_rope_ab.json"
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(r, indent=2))
+        write_result(args.out, "rope_ab", r)
         return
     if args.profile_1b:
-        frames = args.frames[0] if args.frames != [1, 4, 8, 16, 32] else 2
         prof = profile_1b_cpu(frames, args.size, args.threads, top=12)
         check = bf16_block_check(args.threads, (args.size // 14) ** 2 + 5, args.repeats)
         share = prof["share"]
@@ -482,12 +481,9 @@ def main() -> None:
             f"{check['bf16_s']:.3f} s ({check['bf16_over_fp32']:.2f}x), "
             f"max rel err {check['bf16_max_rel_err']:.1e}"
         )
-        out = args.out
-        if out == ROOT / "benchmarks" / "results" / "frontend.json":
-            out = ROOT / "benchmarks" / "results" / "frontend_profile_1b.json"
-        out.parent.mkdir(parents=True, exist_ok=True)
-        doc = {"profile": prof, "bf16_block": check, "torch": torch.__version__}
-        out.write_text(json.dumps(doc, indent=2))
+        out = write_result(
+            args.out, "profile_1b", {"profile": prof, "bf16_block": check, "torch": torch.__version__}
+        )
         print(f"wrote {out}")
         return
 
