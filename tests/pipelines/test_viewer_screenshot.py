@@ -52,7 +52,8 @@ def _shoot(chromium: str, folder: Path, png: Path, attempts: int = 2, budget_s: 
 
     SwiftShader renders on the CPU: on a loaded 2-core machine one page has taken over 60 s. A browser
     that we had to stop at the deadline is retried once and then skips the test (the machine is too slow
-    to say anything); a browser that exits by itself without a screenshot fails it."""
+    to say anything); a browser that exits by itself without a screenshot fails it. A screenshot of a page
+    whose scene has not arrived yet (no point of the cloud on screen) is retried too."""
     from PIL import Image
 
     from amb3r.pipelines.reconstruct.viser_viewer import ViserViewer
@@ -83,7 +84,12 @@ def _shoot(chromium: str, folder: Path, png: Path, attempts: int = 2, budget_s: 
             viewer.stop()
         text = log.read_text(errors="replace")
         if f"written to file {png}" in text and png.is_file():
-            return np.asarray(Image.open(png).convert("RGB")).astype(int)
+            img = np.asarray(Image.open(png).convert("RGB")).astype(int)
+            # a shot taken before the scene arrived (no cloud pixel at all; seen once on a loaded machine)
+            # is retried; on the last attempt it is returned, and the caller's checks fail on it
+            if _measure(img)["cloud"] > 0 or attempt == attempts - 1:
+                return img
+            continue
         assert timed_out, f"chromium exited ({proc.returncode}) without a screenshot: {text[-2000:]}"
     pytest.skip(f"chromium wrote no screenshot in {attempts} x {budget_s:.0f} s (machine too slow or loaded)")
 
